@@ -1,0 +1,97 @@
+"""``firmware-sim``: serve the simulated youBot on a CAN bus, or run it offline.
+
+``firmware-sim [--can BUS] [--config FILE] [--robot NAME]`` serves the bus;
+``firmware-sim offline ...`` runs the controller against the model with no bus;
+``firmware-sim bench ...`` measures the emulator against a minimal SYNC/RPDO driver.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def _offline(argv: Sequence[str]) -> int:
+    from youbot_hil.config import ConfigError, load_daemon_config
+
+    p = argparse.ArgumentParser(
+        prog="firmware-sim offline", description="the closed loop against the model, no bus"
+    )
+    p.add_argument("--controller", choices=["stkf", "broyden", "oracle", "fixed"], default="stkf")
+    p.add_argument("--mode", choices=["paper", "feedforward"], default="paper")
+    p.add_argument("--rate", type=float, default=200.0, help="control rate (Hz)")
+    p.add_argument("--laps", type=float, default=2.0)
+    p.add_argument("--duration", type=float, default=40.0, help="seconds for all laps")
+    p.add_argument("--radius", type=float, default=0.5)
+    p.add_argument("--height", type=float, default=0.55)
+    p.add_argument("--noise-mm", type=float, default=0.0, help="pose sensor noise, standard deviation (mm)")
+    p.add_argument("--link-change", type=float, default=1.0, help="scale the arm links by this factor ...")
+    p.add_argument("--link-change-at", type=float, default=None, help="... at this trajectory time (s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", type=Path, default=None, help="daemon config whose [controller] to use")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", type=Path, default=None, help="write a figure like the paper's Fig. 4")
+    a = p.parse_args(argv)
+    try:
+        cfg = load_daemon_config(a.config)
+    except ConfigError as err:
+        print(err, file=sys.stderr)
+        return 2
+
+    import math
+
+    from firmware_sim.offline import OfflineSpec, run_offline
+    from youbot_hil.control.trajectory import Circle
+
+    ctrl = cfg.controller.model_copy(
+        update={"name": a.controller, "smc": cfg.controller.smc.model_copy(update={"mode": a.mode})}
+    )
+    try:
+        circle = Circle(radius=a.radius, height=a.height, laps=a.laps, duration=a.duration)
+    except ValueError as err:
+        print(f"firmware-sim offline: {err}", file=sys.stderr)
+        return 2
+    spec = OfflineSpec(
+        controller=ctrl,
+        rate_hz=a.rate,
+        circle=circle,
+        pose_noise_m=a.noise_mm * 1e-3,
+        link_change=a.link_change,
+        link_change_at_s=a.link_change_at
+        if a.link_change_at is not None
+        else (a.duration / 4 if a.link_change != 1.0 else math.inf),
+        seed=a.seed,
+    )
+    report = run_offline(spec)
+    summary = report.summary()
+    if a.plot:
+        from youbot_hil.fig4 import plot_fig4
+
+        plot_fig4(report.history, a.plot, title=f"offline: {a.controller}, {a.mode} mode, {a.rate:g} Hz")
+        summary["plot"] = str(a.plot)
+    if a.json:
+        print(json.dumps(summary))
+    else:
+        from youbot_hil.cli.report import print_table
+
+        print_table("offline closed loop (metrics over the last lap)", summary)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``firmware-sim`` command."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] == "offline":
+        return _offline(args[1:])
+    print(
+        "firmware-sim: serving the bus is not available in this build; try 'firmware-sim offline'",
+        file=sys.stderr,
+    )
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,70 @@
+"""The offline closed loop on the paper's circle: the method against its baselines."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from firmware_sim.offline import OfflineSpec, run_offline
+from youbot_hil.control.controller import ControllerParams
+
+
+@pytest.fixture(scope="module")
+def paper_runs() -> dict[str, float]:
+    return {
+        name: run_offline(OfflineSpec(controller=ControllerParams(name=name))).metrics.rms_error_mm
+        for name in ("stkf", "oracle", "fixed")
+    }
+
+
+def test_stkf_within_1_5x_of_oracle(paper_runs: dict[str, float]) -> None:
+    assert paper_runs["stkf"] <= 1.5 * paper_runs["oracle"]
+
+
+def test_stkf_fren_below_fixed_gains(paper_runs: dict[str, float]) -> None:
+    assert paper_runs["stkf"] < paper_runs["fixed"]
+
+
+def test_tracks_the_circle_to_millimetres(paper_runs: dict[str, float]) -> None:
+    assert paper_runs["stkf"] < 5.0
+
+
+def test_feedforward_beats_paper_mode(paper_runs: dict[str, float]) -> None:
+    params = ControllerParams()
+    ff = params.model_copy(update={"smc": params.smc.model_copy(update={"mode": "feedforward"})})
+    assert run_offline(OfflineSpec(controller=ff)).metrics.rms_error_mm < 0.5 * paper_runs["stkf"]
+
+
+def test_offline_cli_json_and_plot(tmp_path: Path) -> None:
+    fig = tmp_path / "fig4.png"
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "firmware_sim.cli",
+            "offline",
+            "--controller",
+            "broyden",
+            "--duration",
+            "8",
+            "--laps",
+            "2",
+            "--json",
+            "--plot",
+            str(fig),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    result = json.loads(out.stdout)
+    for key in ("rms_error_mm", "max_error_mm", "jacobian_rel_error", "steps", "wall_s"):
+        assert key in result
+    assert result["controller"] == "broyden"
+    assert result["steps"] > 8 * 200
+    assert fig.stat().st_size > 10_000
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

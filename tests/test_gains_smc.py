@@ -1,0 +1,79 @@
+"""FREN gains (eq. 31, Table 1) and the sliding-mode law (eqs. 26-29)."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from youbot_hil.control.gains import FREN, TABLE1_BETA, FixedGains, FRENParams
+from youbot_hil.control.smc import SlidingModeLaw, SMCParams
+
+errors = st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=3, max_size=3)
+
+
+@given(errors)
+@settings(max_examples=300, deadline=None)
+def test_memberships_sum_to_one_and_gains_stay_in_table1_range(e: list[float]) -> None:
+    f = FREN()
+    mu = f.memberships(np.array(e))
+    assert mu.shape == (3, 5)
+    assert np.all(mu >= 0.0) and np.all(mu <= 1.0)
+    assert np.allclose(mu.sum(axis=1), 1.0)
+    G = f.update(np.array(e)).copy()
+    for axis in range(3):
+        assert min(TABLE1_BETA[axis]) <= G[axis] <= max(TABLE1_BETA[axis])
+    assert np.allclose(G, (mu * np.array(TABLE1_BETA)).sum(axis=1))  # eq. 31 from the memberships
+
+
+def test_linguistic_labels_follow_table1() -> None:
+    a = 0.01
+    f = FREN(FRENParams(width=(a, a, a)))
+    # rows of Table 1 are PL, PS (printed beta_NL), Ze, NS, NL
+    cases = {"PL": (3 * a, 4), "PS": (a, 3), "Ze": (0.0, 2), "NS": (-a, 1), "NL": (-3 * a, 0)}
+    for label, (e, col) in cases.items():
+        G = f.update(np.full(3, e))
+        assert np.allclose(G, [row[col] for row in TABLE1_BETA]), label
+    # PS of G_x is 0.85 and NL of G_x is 0.15: the printed second row label beta_NL is beta_PS
+    assert f.update(np.array([a, 0.0, 0.0]))[0] == 0.85
+
+
+def test_fixed_gains_ignore_error() -> None:
+    g = FixedGains()
+    assert np.array_equal(g.update(np.array([1.0, -1.0, 0.3])), g.update(np.zeros(3)))
+
+
+@given(errors, errors)
+@settings(max_examples=200, deadline=None)
+def test_nu_bounded_per_axis_in_paper_mode(e: list[float], e2: list[float]) -> None:
+    law = SlidingModeLaw(SMCParams(mode="paper"), np.full(8, 10.0))
+    J = np.random.default_rng(0).normal(size=(3, 8))
+    law.step(np.array(e), np.full(3, 1.25), J, np.zeros(3))
+    law.step(np.array(e2), np.full(3, 1.25), J, np.zeros(3))
+    assert np.all(np.abs(law.nu) <= 1.0)
+    assert np.allclose(law.nu, -np.tanh((np.array(e2) - np.array(e) + 1.25 * np.array(e2)) / 0.005))
+
+
+def test_pseudo_inverse_realises_nu_and_limits_keep_direction() -> None:
+    rng = np.random.default_rng(1)
+    J = rng.normal(size=(3, 8))
+    law = SlidingModeLaw(SMCParams(damping=1e-4), np.full(8, 100.0))
+    om = law.step(np.array([0.001, -0.002, 0.0005]), np.ones(3), J, np.zeros(3)).copy()
+    assert np.allclose(J @ om, law.nu, atol=1e-6)  # eq. 29: J J^+ nu = nu for full row rank
+    limits = np.full(8, 0.05)
+    tight = SlidingModeLaw(SMCParams(damping=1e-4), limits)
+    om2 = tight.step(np.array([0.001, -0.002, 0.0005]), np.ones(3), J, np.zeros(3)).copy()
+    assert np.all(np.abs(om2) <= limits + 1e-12)
+    assert tight.scale < 1.0
+    assert np.allclose(om2 / np.linalg.norm(om2), om / np.linalg.norm(om))  # same direction
+
+
+def test_feedforward_adds_desired_velocity() -> None:
+    J = np.random.default_rng(2).normal(size=(3, 8))
+    v = np.array([0.1, -0.05, 0.02])
+    paper = SlidingModeLaw(SMCParams(mode="paper"), np.full(8, 100.0))
+    ff = SlidingModeLaw(SMCParams(mode="feedforward"), np.full(8, 100.0))
+    paper.step(np.zeros(3), np.ones(3), J, v)
+    ff.step(np.zeros(3), np.ones(3), J, v)
+    assert np.allclose(paper.nu, 0.0)
+    assert np.allclose(ff.nu, v)

@@ -1,0 +1,1 @@
+"""Benchmarks: each measures the system against a baseline run in the same process or run."""

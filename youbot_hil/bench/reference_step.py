@@ -1,0 +1,92 @@
+"""A straightforward, line-by-line implementation of one controller step (eqs. 5-13, 26-31).
+
+It forms H(k) with a Kronecker product, inverts with numpy.linalg, keeps full matrices for V,
+Q and the windows, and evaluates all five memberships: the equations as one would first type
+them. It is the baseline of ``youbot-hil bench step`` and, because it applies the same guards
+(D1-D8) in the same order, the tests check the fast implementation against it number for number.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from numpy.typing import NDArray
+
+from youbot_hil.control.controller import ControllerParams
+
+Array = NDArray[np.float64]
+
+
+class ReferenceStep:
+    """STKF + FREN + SMC, one cycle per call of ``step``."""
+
+    def __init__(self, params: ControllerParams, J0: Array) -> None:
+        self.p = params
+        self.Jv = np.asarray(J0, dtype=float).reshape(24).copy()
+        self.P = params.stkf.p0 * np.eye(24)
+        self.window: deque[Array] = deque(maxlen=params.stkf.window)
+        self.V = np.zeros((3, 3))
+        self.k = 0
+        self.e_prev: Array | None = None
+        w = np.asarray(params.fren.width, dtype=float)
+        self.centers = np.outer(w, np.array([-2.0, -1.0, 0.0, 1.0, 2.0]))
+        self.width = w
+        self.beta = np.asarray(params.fren.beta, dtype=float)
+        self.omega_max = np.asarray(params.omega_max, dtype=float)
+
+    def stkf(self, omega: Array, y: Array) -> None:
+        """Eqs. 5-13 with D1-D8."""
+        p = self.p.stkf
+        if np.linalg.norm(omega) < p.omega_min:
+            return
+        H = np.kron(np.eye(3), omega.reshape(1, 8))  # eq. 5
+        R = p.r_floor * np.eye(3)
+        M = H @ self.P @ H.T  # eq. 11
+        K = self.P @ H.T @ np.linalg.inv(M + R)  # eq. 6
+        v = y - H @ self.Jv  # eq. 7
+        self.window.append(np.outer(v, v))
+        C = sum(self.window) / len(self.window)  # eq. 9
+        Q = p.q_weight * K @ C @ K.T  # eq. 8
+        self.V = np.outer(v, v) if self.k == 0 else (p.v_weight * self.V + np.outer(v, v)) / (1 + p.v_weight)
+        N = self.V - H @ Q @ H.T - R  # eq. 11
+        b = np.trace(N) / np.trace(M)  # eq. 10
+        lam = min(b, p.lambda_max) if b >= 1.0 else 1.0  # eq. 13
+        self.P = (np.eye(24) - K @ H) @ self.P * lam + Q + p.q_floor * np.eye(24)  # eq. 6
+        self.P = (self.P + self.P.T) / 2.0
+        tr = np.trace(self.P)
+        if tr > p.p_max_trace:
+            self.P = self.P * (p.p_max_trace / tr)
+        self.Jv = self.Jv + K @ v  # eq. 6
+        self.k += 1
+
+    def fren(self, e: Array) -> Array:
+        """Eq. 31: triangles with shoulders, normalised, weighted by Table 1."""
+        G = np.zeros(3)
+        for i in range(3):
+            ec = np.clip(e[i], self.centers[i, 0], self.centers[i, -1])
+            mu = np.maximum(0.0, 1.0 - np.abs(ec - self.centers[i]) / self.width[i])
+            mu = mu / mu.sum()
+            G[i] = float(np.sum(self.beta[i] * mu))
+        return G
+
+    def step(
+        self, chi: Array, chi_prev: Array, omega_meas: Array, chi_d: Array, chi_d_dot: Array, ts: float
+    ) -> Array:
+        """One full cycle: estimator update, gains, sliding mode, damped pseudo-inverse, limits."""
+        self.stkf(omega_meas, (chi - chi_prev) / ts)
+        e = chi - chi_d  # eq. 26
+        de = np.zeros(3) if self.e_prev is None else e - self.e_prev
+        self.e_prev = e
+        G = self.fren(e)  # eq. 31
+        s = de + np.diag(G) @ e  # eq. 27
+        nu = -np.tanh(s / self.p.smc.epsilon)  # eq. 28
+        if self.p.smc.mode == "feedforward":
+            nu = nu + chi_d_dot
+        J = self.Jv.reshape(3, 8)
+        d2 = self.p.smc.damping**2
+        omega: Array = J.T @ np.linalg.inv(J @ J.T + d2 * np.eye(3)) @ nu  # eq. 29
+        worst = np.max(np.abs(omega) / self.omega_max)
+        if worst > 1.0:
+            omega = omega / worst
+        return omega

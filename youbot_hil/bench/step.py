@@ -1,0 +1,122 @@
+"""``youbot-hil bench step``: one controller step, against the line-by-line reference.
+
+Both implementations are fed the same input stream (a random 3x8 linear plant under random
+excitation, so the estimator always updates) and timed in interleaved blocks in the same
+process, so machine noise hits both alike; medians and the ratio are what to quote. A second
+pass under tracemalloc checks that steps do not allocate memory that stays.
+"""
+
+from __future__ import annotations
+
+import gc
+import time
+import tracemalloc
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from youbot_hil.bench.reference_step import ReferenceStep
+from youbot_hil.control.controller import ControllerParams, TaskSpaceController
+
+TS = 0.005
+
+
+@dataclass
+class _Inputs:
+    chi: np.ndarray
+    omega: np.ndarray
+    chi_d: np.ndarray
+    chi_d_dot: np.ndarray
+
+
+def _inputs(n: int, seed: int) -> tuple[np.ndarray, _Inputs]:
+    rng = np.random.default_rng(seed)
+    J = rng.normal(size=(3, 8)) * 0.5
+    omega = rng.normal(size=(n, 8)) * 0.1
+    chi = np.cumsum(omega @ J.T * TS + rng.normal(size=(n, 3)) * 1e-5, axis=0)
+    t = np.arange(n) * TS
+    chi_d = np.stack([0.01 * np.sin(t), 0.01 * np.cos(t), np.zeros(n)], axis=1)
+    return J, _Inputs(chi, omega, chi_d, np.zeros((n, 3)))
+
+
+def _fast(params: ControllerParams, J0: np.ndarray) -> TaskSpaceController:
+    c = TaskSpaceController(params, TS)
+    c.has_estimate = True
+    c.start()
+    c.estimator.reset(J0)
+    return c
+
+
+def run(steps: int = 20_000, block: int = 500, seed: int = 0) -> dict[str, Any]:
+    """Time both implementations; returns the JSON fields of the report."""
+    params = ControllerParams()
+    J, x = _inputs(steps + 1, seed)
+    J0 = J + 0.1 * np.random.default_rng(seed + 1).normal(size=J.shape)
+    fast, ref = _fast(params, J0), ReferenceStep(params, J0)
+    fast.step(x.chi[0], x.omega[0], x.chi_d[0], x.chi_d_dot[0])  # first step sets chi_prev
+    fast_ns: list[int] = []
+    ref_ns: list[int] = []
+    clock = time.perf_counter_ns
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        for start in range(1, steps + 1, block):
+            end = min(start + block, steps + 1)
+            for k in range(start, end):  # the fast step, one block
+                a, w, d, dd = x.chi[k], x.omega[k], x.chi_d[k], x.chi_d_dot[k]
+                t0 = clock()
+                fast.step(a, w, d, dd)
+                fast_ns.append(clock() - t0)
+            for k in range(start, end):  # the reference, the same block
+                t0 = clock()
+                ref.step(x.chi[k], x.chi[k - 1], x.omega[k], x.chi_d[k], x.chi_d_dot[k], TS)
+                ref_ns.append(clock() - t0)
+    finally:
+        if gc_was:
+            gc.enable()
+    f = np.asarray(fast_ns[100:]) / 1e3
+    r = np.asarray(ref_ns[100:]) / 1e3
+    growth = _allocation_growth(params, J0, x)
+    median = float(np.median(f))
+    ref_median = float(np.median(r))
+    return {
+        "benchmark": "step",
+        "steps": steps,
+        "median_us": median,
+        "p99_us": float(np.percentile(f, 99)),
+        "reference_median_us": ref_median,
+        "reference_p99_us": float(np.percentile(r, 99)),
+        "speedup_vs_reference": ref_median / median,
+        "period_us": TS * 1e6,
+        "median_pct_of_period": 100.0 * median / (TS * 1e6),
+        "alloc_growth_bytes": growth,
+        "goal": {"speedup_min": 2.0, "median_max_us": 50.0, "alloc_growth_max_bytes": 0},
+        "pass": ref_median / median >= 2.0 and median <= 50.0 and growth <= 0,
+    }
+
+
+def _allocation_growth(params: ControllerParams, J0: np.ndarray, x: _Inputs) -> int:
+    """Growth of memory held by the control code between two equal windows of steps.
+
+    Only allocations made from youbot_hil/control count, so the measurement's own objects do
+    not; comparing two windows cancels the constant set of live scalars a step replaces.
+    """
+    c = _fast(params, J0)
+    n = len(x.chi)
+    only_control = [tracemalloc.Filter(True, "*/youbot_hil/control/*")]
+
+    def steps(a: int, b: int) -> tracemalloc.Snapshot:
+        for k in range(a, min(b, n)):
+            c.step(x.chi[k], x.omega[k], x.chi_d[k], x.chi_d_dot[k])
+        gc.collect()
+        return tracemalloc.take_snapshot().filter_traces(only_control)
+
+    tracemalloc.start()
+    try:
+        steps(0, 500)
+        first = steps(500, 3000)
+        second = steps(3000, 5500)
+    finally:
+        tracemalloc.stop()
+    return max(0, sum(s.size_diff for s in second.compare_to(first, "filename")))

@@ -1,0 +1,1 @@
+"""Command-line entry points of youbot-hil (one module per group of subcommands)."""

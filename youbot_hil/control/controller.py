@@ -1,0 +1,163 @@
+"""The task-space controller: estimator + gain schedule + sliding-mode law, one step per cycle.
+
+This is the piece the loop manager calls: give it chi(k), the joint-space velocity measured
+over the last period and the desired chi_d, chi_d_dot; it returns omega(k). It first probes
+(probing.py) for J_hat(0), then tracks. Named variants, all behind the same interface:
+``stkf`` (STKF + FREN, the paper's method), ``broyden`` (Broyden + FREN), ``fixed``
+(STKF + fixed gains) and ``oracle`` (true Jacobian + FREN, for evaluation only).
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from youbot_hil.control.broyden import Broyden, BroydenParams
+from youbot_hil.control.estimator import M_TASK, N_JOINT, Array, JacobianEstimator
+from youbot_hil.control.gains import FREN, FixedGains, FixedGainsParams, FRENParams, GainSchedule
+from youbot_hil.control.oracle import Oracle
+from youbot_hil.control.probing import ProbeParams, Prober
+from youbot_hil.control.smc import SlidingModeLaw, SMCParams
+from youbot_hil.control.stkf import STKF, STKFParams
+
+ControllerName = Literal["stkf", "broyden", "fixed", "oracle"]
+#: controller name -> (estimator, gain schedule)
+VARIANTS: dict[str, tuple[str, str]] = {
+    "stkf": ("stkf", "fren"),
+    "broyden": ("broyden", "fren"),
+    "fixed": ("stkf", "fixed"),
+    "oracle": ("oracle", "fren"),
+}
+
+Omega8 = tuple[float, float, float, float, float, float, float, float]
+
+
+class ControllerParams(BaseModel):
+    """Everything the control law needs; the [controller] section of the config."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    name: ControllerName = "stkf"
+    stkf: STKFParams = STKFParams()
+    broyden: BroydenParams = BroydenParams()
+    fren: FRENParams = FRENParams()
+    fixed: FixedGainsParams = FixedGainsParams()
+    smc: SMCParams = SMCParams()
+    probe: ProbeParams = ProbeParams()
+    omega_max: Omega8 = Field(
+        (0.8, 0.8, 1.0, 1.5708, 1.5708, 1.5708, 1.5708, 1.5708),
+        description="limits on omega: vx, vy (m/s), wz (rad/s), arm joints (rad/s, youBot: pi/2)",
+    )
+
+
+class Phase(enum.Enum):
+    """Where the controller is: waiting for a start, probing for J_hat(0), or tracking."""
+
+    IDLE = "idle"
+    PROBING = "probing"
+    TRACKING = "tracking"
+
+
+def make_estimator(
+    params: ControllerParams, name: str, truth: Callable[[], Array] | None
+) -> JacobianEstimator:
+    """Build the named estimator."""
+    if name == "stkf":
+        return STKF(params.stkf)
+    if name == "broyden":
+        return Broyden(params.broyden)
+    if name == "oracle":
+        if truth is None:
+            raise ValueError("the oracle needs the true Jacobian (evaluation only)")
+        return Oracle(truth)
+    raise ValueError(f"unknown estimator {name!r}")
+
+
+def make_gains(params: ControllerParams, name: str) -> GainSchedule:
+    """Build the named gain schedule."""
+    if name == "fren":
+        return FREN(params.fren)
+    if name == "fixed":
+        return FixedGains(params.fixed)
+    raise ValueError(f"unknown gain schedule {name!r}")
+
+
+class TaskSpaceController:
+    """One controller instance; ``step`` is the whole control law of one cycle."""
+
+    def __init__(self, params: ControllerParams, ts: float, truth: Callable[[], Array] | None = None) -> None:
+        est_name, gains_name = VARIANTS[params.name]
+        self.params = params
+        self.name = params.name
+        self.ts = ts
+        self.estimator: JacobianEstimator = make_estimator(params, est_name, truth)
+        self.gains: GainSchedule = make_gains(params, gains_name)
+        self.smc = SlidingModeLaw(params.smc, np.asarray(params.omega_max, dtype=float))
+        self.phase = Phase.IDLE
+        self.prober: Prober | None = None
+        self.has_estimate = False
+        self.e = np.zeros(M_TASK)
+        self.y = np.zeros(M_TASK)
+        self.omega = np.zeros(N_JOINT)
+        self._chi_prev = np.zeros(M_TASK)
+        self._have_prev = False
+        self._inv_ts = 1.0 / ts
+
+    def start(self) -> None:
+        """Begin: probe for J_hat(0) unless an estimate is held (or probing is off), then track."""
+        self.smc.reset()
+        self._have_prev = False
+        if self.params.probe.enabled and not self.has_estimate:
+            self.prober = Prober(self.params.probe, self.ts)
+            self.phase = Phase.PROBING
+        else:
+            self.phase = Phase.TRACKING
+
+    def stop(self) -> None:
+        """Back to idle; the estimate is kept for the next start."""
+        self.phase = Phase.IDLE
+        self.omega[...] = 0.0
+
+    def forget(self) -> None:
+        """Drop the estimate: the next start probes again."""
+        self.has_estimate = False
+
+    def mark_gap(self) -> None:
+        """The next chi does not follow the last one by one period (stale pose, skipped cycles)."""
+        self._have_prev = False
+        self.smc.reset()
+
+    def step(self, chi: Array, omega_measured: Array, chi_d: Array, chi_d_dot: Array) -> Array:
+        """omega(k) from chi(k), omega measured over the last period, chi_d(k), chi_d_dot(k)."""
+        have_y = self._have_prev
+        if have_y:
+            np.subtract(chi, self._chi_prev, out=self.y)
+            self.y *= self._inv_ts  # Delta chi / Ts, the left side of eq. 3
+        self._chi_prev[...] = chi
+        self._have_prev = True
+        if self.phase is Phase.TRACKING:
+            if have_y:
+                self.estimator.update(omega_measured, self.y)
+            e = np.subtract(chi, chi_d, out=self.e)  # e(k) = chi(k) - chi_d(k) (eq. 26)
+            G = self.gains.update(e)  # eq. 31
+            self.omega[...] = self.smc.step(e, G, self.estimator.J, chi_d_dot)
+        elif self.phase is Phase.PROBING:
+            assert self.prober is not None
+            if have_y:
+                self.prober.record(omega_measured, self.y)
+            if self.prober.done:
+                self.estimator.reset(self.prober.fit())
+                self.has_estimate = True
+                self.prober = None
+                self.phase = Phase.TRACKING
+                self.smc.reset()
+                self.omega[...] = 0.0
+            else:
+                self.omega[...] = self.prober.command()
+        else:
+            self.omega[...] = 0.0
+        return self.omega

@@ -1,0 +1,36 @@
+"""The interface every Jacobian estimator offers the controller.
+
+The controller only needs J_hat (3x8) and a way to feed it one input-output pair per cycle:
+the joint-space velocity omega(k) measured over the last period and the end-effector velocity
+Delta chi / Ts over the same period (eq. 3). STKF, Broyden and the oracle implement it.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+M_TASK = 3  #: m, task-space dimension (end-effector x, y, z)
+N_JOINT = 8  #: n, joint-space dimension (vx, vy, wz of the base, then 5 arm joints)
+
+
+class JacobianEstimator(Protocol):
+    """What the controller needs of an estimator; status fields feed telemetry."""
+
+    name: str
+    J: Array  #: current estimate J_hat(k), shape (3, 8); a view the estimator updates in place
+    lam: float  #: fading factor lambda_k (1.0 where not applicable)
+    trace_p: float  #: trace of the error covariance (0.0 where not applicable)
+    innovation: Array  #: v(k) = Delta chi / Ts - J_hat omega, shape (3,)
+    frozen: bool  #: True when the last update was skipped for lack of excitation
+    hk_eig: tuple[float, float]  #: min and max eigenvalue of H K_F (eq. 25); NaN where not applicable
+
+    def reset(self, J0: Array) -> None:
+        """Restart from the initial estimate J0 (3x8)."""
+
+    def update(self, omega: Array, y: Array) -> None:
+        """One estimation step with omega(k) (8,) and y(k) = Delta chi / Ts (3,)."""

@@ -1,0 +1,250 @@
+"""Every message on the wire, defined once as a pydantic model.
+
+A model's JSON schema is the Zenoh payload schema (the encoding names the model) and the MCAP
+channel schema. Inbound models (setpoints, commands, fault injections) reject unknown fields
+and non-finite numbers; range checks that depend on the configuration (workspace, speed)
+happen in youbot_hil.transport.admission. Outbound telemetry is encoded on the hot path by a
+fast writer whose output the tests validate against these models.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+Vec8 = tuple[float, float, float, float, float, float, float, float]
+
+
+class Wire(BaseModel):
+    """Base of every wire message: strict about unknown fields and non-finite numbers."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+# ---------------------------------------------------------------- inbound: setpoints and commands
+
+
+class CircleSetpoint(Wire):
+    """The paper's circle (eq. 32): centre, radius, height, laps, duration."""
+
+    kind: Literal["circle"] = "circle"
+    center: Vec2 = (0.0, 0.0)
+    radius: float = Field(0.5, gt=0.0, le=10.0)
+    height: float = Field(0.55, ge=-10.0, le=10.0)
+    laps: float = Field(2.0, gt=0.0, le=10_000.0)
+    duration: float = Field(40.0, gt=0.0, le=86_400.0)
+
+
+class PoseSetpoint(Wire):
+    """Go to a position in a straight line, no faster than speed."""
+
+    kind: Literal["pose"] = "pose"
+    position: Vec3
+    speed: float = Field(0.1, gt=0.0, le=10.0, description="m/s")
+
+
+class Waypoint(Wire):
+    """A position to be at, t seconds after the setpoint starts."""
+
+    t: float = Field(ge=0.0, le=86_400.0)
+    position: Vec3
+
+
+class WaypointsSetpoint(Wire):
+    """Time-stamped waypoints, linearly interpolated."""
+
+    kind: Literal["waypoints"] = "waypoints"
+    points: list[Waypoint] = Field(min_length=1, max_length=100_000)
+
+
+class HoldSetpoint(Wire):
+    """Stay where the end effector is now."""
+
+    kind: Literal["hold"] = "hold"
+
+
+SetpointBody = Annotated[
+    CircleSetpoint | PoseSetpoint | WaypointsSetpoint | HoldSetpoint, Field(discriminator="kind")
+]
+
+
+class Setpoint(Wire):
+    """What ``…/setpoint`` carries."""
+
+    seq: int = Field(0, ge=0, description="sender's sequence number")
+    stamp: float = Field(0.0, ge=0.0, description="sender's wall-clock time (s)")
+    target: SetpointBody
+
+
+CommandName = Literal["activate", "deactivate", "estop", "reset", "controller"]
+ControllerChoice = Literal["stkf", "broyden", "fixed"]
+
+
+class Command(Wire):
+    """What ``…/cmd`` carries."""
+
+    command: CommandName
+    controller: ControllerChoice | None = Field(None, description="with command = controller")
+    seq: int = Field(0, ge=0)
+    stamp: float = Field(0.0, ge=0.0)
+
+
+# ---------------------------------------------------------------- outbound: telemetry, events, status
+
+Lifecycle = Literal["unconfigured", "configuring", "inactive", "active", "fault", "finalized"]
+Phase = Literal["idle", "probing", "tracking", "holding"]
+
+
+class StateTelemetry(Wire):
+    """``…/telemetry/state``, every cycle."""
+
+    k: int
+    t: float = Field(description="daemon monotonic time (s)")
+    stamp: float = Field(description="wall-clock time (s) of the cycle's SYNC")
+    lifecycle: Lifecycle
+    phase: Phase
+    controller: str
+    traj_t: float = Field(description="time along the current trajectory (s)")
+    chi: Vec3
+    chi_d: Vec3
+    e: Vec3
+    s: Vec3
+    G: Vec3
+    omega: Vec8
+    q: Vec8 = Field(description="odometry x, y, phi, then arm joints 1-5 (rad)")
+
+
+class EstimatorTelemetry(Wire):
+    """``…/telemetry/estimator``, decimated."""
+
+    k: int
+    t: float
+    stamp: float
+    estimator: str
+    J: tuple[Vec8, Vec8, Vec8]
+    lam: float
+    trace_p: float
+    innovation: Vec3
+    hk_eig: tuple[float | None, float | None] = Field(description="eq. 25: eig(H K_F) min, max (in (0, 2))")
+    frozen: bool
+
+
+class TimingTelemetry(Wire):
+    """``…/telemetry/timing``, decimated; jitter over the rolling window."""
+
+    k: int
+    t: float
+    stamp: float
+    rate_hz: float
+    period_us: float
+    jitter_p50_us: float
+    jitter_p99_us: float
+    jitter_max_us: float
+    compute_us: float
+    compute_p99_us: float
+    feedback_latency_us: float
+    overruns: int
+    skipped_periods: int
+    missed_frames: dict[str, int]
+    tx_errors: int
+
+
+EventKind = Literal["lifecycle", "fault", "rejected", "warning", "info", "recovered"]
+
+
+class Event(Wire):
+    """``…/event``: lifecycle transitions, faults, rejected inputs with the reason."""
+
+    stamp: float
+    seq: int
+    kind: EventKind
+    message: str
+    source: str = "daemon"
+    lifecycle: Lifecycle | None = None
+    previous: Lifecycle | None = None
+    reason: str | None = None
+    detail: dict[str, Any] = Field(default_factory=dict)
+
+
+class Status(Wire):
+    """``…/status`` queryable answer."""
+
+    robot: str
+    stamp: float
+    lifecycle: Lifecycle
+    phase: Phase
+    controller: str
+    faults: list[str]
+    counters: dict[str, int]
+    config: dict[str, Any]
+    version: str
+
+
+# ---------------------------------------------------------------- emulator: ground truth and faults
+
+
+class SimTruth(Wire):
+    """``…/sim/truth``: the emulator's ground truth, decimated."""
+
+    t: float
+    stamp: float
+    chi: Vec3
+    J: tuple[Vec8, Vec8, Vec8]
+    base: Vec3
+    theta: tuple[float, float, float, float, float]
+    bus_load_pct: float
+    frames: int
+
+
+FaultName = Literal[
+    "kill_node",
+    "revive_node",
+    "emcy",
+    "stuck_encoder",
+    "pose_dropout",
+    "pose_noise_spike",
+    "frame_loss",
+    "extra_latency",
+    "link_change",
+    "payload",
+    "clear",
+]
+
+
+class SimFault(Wire):
+    """``…/sim/fault``: one fault injection (also the rows of a scenario file)."""
+
+    fault: FaultName
+    node: int | None = Field(None, ge=1, le=127, description="node ID for node faults")
+    code: int | None = Field(None, ge=0, le=0xFFFF, description="EMCY error code")
+    duration_s: float | None = Field(
+        None, gt=0.0, le=86_400.0, description="how long it lasts (None: until cleared)"
+    )
+    value: float | None = Field(None, description="probability, seconds, metres, scale or kg, by fault")
+    at_s: float | None = Field(None, ge=0.0, description="scenario files: seconds after start")
+
+
+class SimFaultScenario(Wire):
+    """A time-scripted list of fault injections."""
+
+    faults: list[SimFault]
+
+
+def schemas() -> dict[str, dict[str, Any]]:
+    """JSON schemas of every wire message, by model name."""
+    models: list[type[BaseModel]] = [
+        Setpoint,
+        Command,
+        StateTelemetry,
+        EstimatorTelemetry,
+        TimingTelemetry,
+        Event,
+        Status,
+        SimTruth,
+        SimFault,
+        SimFaultScenario,
+    ]
+    return {m.__name__: m.model_json_schema() for m in models}
