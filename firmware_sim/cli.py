@@ -17,9 +17,7 @@ from pathlib import Path
 def _offline(argv: Sequence[str]) -> int:
     from youbot_hil.config import ConfigError, load_daemon_config
 
-    p = argparse.ArgumentParser(
-        prog="firmware-sim offline", description="the closed loop against the model, no bus"
-    )
+    p = argparse.ArgumentParser(prog="firmware-sim offline", description="the closed loop against the model, no bus")
     p.add_argument("--controller", choices=["stkf", "broyden", "oracle", "fixed"], default="stkf")
     p.add_argument("--mode", choices=["paper", "feedforward"], default="paper")
     p.add_argument("--rate", type=float, default=200.0, help="control rate (Hz)")
@@ -81,16 +79,33 @@ def _offline(argv: Sequence[str]) -> int:
     return 0
 
 
+def _serve(argv: Sequence[str]) -> int:
+    from firmware_sim.config import load_emulator_config
+    from firmware_sim.serve import serve
+    from youbot_hil import logs
+    from youbot_hil.config import ConfigError
+
+    p = argparse.ArgumentParser(prog="firmware-sim", description="serve the simulated youBot on a CAN bus")
+    p.add_argument("--can", default=None, help="socketcan:CHANNEL | socketcand://HOST:PORT | virtual:NAME")
+    p.add_argument("--config", type=Path, default=None, help="emulator config (TOML)")
+    p.add_argument("--robot", default=None, help="robot name (Zenoh prefix youbot/<robot>)")
+    p.add_argument("--no-zenoh", action="store_true", help="no ground truth, no fault injection over Zenoh")
+    a = p.parse_args(argv)
+    try:
+        cfg = load_emulator_config(a.config, robot=a.robot, bus=a.can)
+    except (ConfigError, ValueError) as err:
+        print(err, file=sys.stderr)
+        return 2
+    logs.configure(cfg.logging.level, cfg.logging.format)
+    return serve(cfg, with_zenoh=not a.no_zenoh)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``firmware-sim`` command."""
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] == "offline":
         return _offline(args[1:])
-    print(
-        "firmware-sim: serving the bus is not available in this build; try 'firmware-sim offline'",
-        file=sys.stderr,
-    )
-    return 2
+    return _serve(args)
 
 
 if __name__ == "__main__":

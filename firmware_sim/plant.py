@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from firmware_sim.model import Array, YoubotKinematics
 from youbot_hil.hardware.base_kinematics import wheels_to_twist_matrix
@@ -22,18 +23,23 @@ N_DRIVES = 9
 ARM = slice(4, 9)
 
 
-@dataclass(frozen=True)
-class PlantParams:
-    """Dynamics of the drives and the starting pose."""
+class PlantParams(BaseModel):
+    """Dynamics of the drives and the starting pose (the [plant] section of the emulator config)."""
 
-    tau: float = 0.02  #: s, first-order lag of each drive's velocity loop
-    wheel_vmax: float = 20.0  #: rad/s at the wheel (about 0.95 m/s of rolling speed)
-    wheel_amax: float = 60.0  #: rad/s^2 at the wheel
-    arm_vmax: float = ARM_SPEED_LIMIT  #: rad/s at the joint
-    arm_amax: float = 12.0  #: rad/s^2 at the joint
-    payload_sensitivity: float = 1.0  #: kg of payload that doubles the arm's lag and halves its acceleration
-    initial_theta: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
-    initial_base: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    tau: float = Field(0.02, gt=0.0, description="s, first-order lag of each drive's velocity loop")
+    wheel_vmax: float = Field(20.0, gt=0.0, description="rad/s at the wheel (about 0.95 m/s rolling)")
+    wheel_amax: float = Field(60.0, gt=0.0, description="rad/s^2 at the wheel")
+    arm_vmax: float = Field(ARM_SPEED_LIMIT, gt=0.0, description="rad/s at the joint")
+    arm_amax: float = Field(12.0, gt=0.0, description="rad/s^2 at the joint")
+    payload_sensitivity: float = Field(
+        1.0, gt=0.0, description="kg of payload that doubles the arm's lag and halves its acceleration"
+    )
+    initial_theta: tuple[float, float, float, float, float] = Field(
+        (0.0, 0.0, 0.0, 0.0, 0.0), description="arm joints from the candle pose (rad)"
+    )
+    initial_base: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="x, y (m), phi (rad)")
 
 
 @dataclass

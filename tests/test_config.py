@@ -27,7 +27,7 @@ def test_shipped_config_equals_embedded_defaults() -> None:
     [
         ("[loop]\nrate_hz = -5\n", "loop.rate_hz: Input should be greater than 0"),
         ("[loop]\nratehz = 200\n", "loop.ratehz: Extra inputs are not permitted"),
-        ("[can]\nbus = 'udp_mc:x'\n", "can.bus: Value error, expected socketcan:CHANNEL"),
+        ("[can]\nbus = 'udp_mc:x'\n", "can.bus: Value error, 'udp_mc:x': expected socketcan:CHANNEL"),
         (
             "[controller.stkf]\nlambda_max = 0.5\n",
             "controller.stkf.lambda_max: Input should be greater than or equal to 1",

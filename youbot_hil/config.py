@@ -8,7 +8,6 @@ problem, ``file: field: reason``, and nothing starts. The emulator's own config
 
 from __future__ import annotations
 
-import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
@@ -25,12 +24,10 @@ from pydantic import (
 )
 
 from youbot_hil.control.controller import ControllerParams
+from youbot_hil.hardware.bus import parse_bus_spec
 from youbot_hil.hardware.youbot import DRIVE_TICKS_PER_RAD
 
 REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
-BUS_SPEC = re.compile(
-    r"^(socketcan:[A-Za-z0-9_.-]{1,15}|socketcand://[A-Za-z0-9_.:-]+:\d{1,5}|virtual:[A-Za-z0-9_.-]+)$"
-)
 
 Vec3 = tuple[float, float, float]
 
@@ -57,22 +54,16 @@ class ConfigError(Exception):
 class LoopConfig(Section):
     """The fixed-rate loop."""
 
-    rate_hz: float = Field(
-        200.0, gt=0.0, le=1000.0, description="cycle rate; the bus ceiling is about 300 Hz"
-    )
+    rate_hz: float = Field(200.0, gt=0.0, le=1000.0, description="cycle rate; the bus ceiling is about 300 Hz")
     feedback_timeout: float = Field(
         0.6, gt=0.0, lt=1.0, description="fraction of the period to wait for the cycle's feedback frames"
     )
-    sched_fifo: bool = Field(
-        True, description="try SCHED_FIFO for the loop thread (warning if not permitted)"
-    )
+    sched_fifo: bool = Field(True, description="try SCHED_FIFO for the loop thread (warning if not permitted)")
     rt_priority: int = Field(80, ge=1, le=99)
     cpu_affinity: list[int] | None = Field(None, description="CPUs for the loop thread; None: leave as is")
     mlockall: bool = Field(True, description="try mlockall(MCL_CURRENT | MCL_FUTURE)")
     overrun_log_interval_s: float = Field(5.0, gt=0.0, description="throttle for overrun warnings")
-    stats_window: int = Field(
-        2000, ge=10, le=1_000_000, description="cycles in the rolling timing statistics"
-    )
+    stats_window: int = Field(2000, ge=10, le=1_000_000, description="cycles in the rolling timing statistics")
 
 
 class CanConfig(Section):
@@ -87,8 +78,7 @@ class CanConfig(Section):
     @field_validator("bus")
     @classmethod
     def _bus(cls, v: str) -> str:
-        if not BUS_SPEC.match(v):
-            raise ValueError("expected socketcan:CHANNEL, socketcand://HOST:PORT or virtual:NAME")
+        parse_bus_spec(v)  # ValueError with the reason
         return v
 
 
@@ -96,12 +86,8 @@ class CanopenConfig(Section):
     """CANopen network management: EDS files, heartbeats, boot-up, SDO."""
 
     drive_eds: ConfigPath = Field(REPO_CONFIGS / "youbot_drive.eds", description="EDS of the 9 drives")
-    pose_eds: ConfigPath = Field(
-        REPO_CONFIGS / "youbot_pose_sensor.eds", description="EDS of the pose sensor"
-    )
-    master_heartbeat_ms: int = Field(
-        50, ge=10, le=10_000, description="the master's own heartbeat (node 0x7F)"
-    )
+    pose_eds: ConfigPath = Field(REPO_CONFIGS / "youbot_pose_sensor.eds", description="EDS of the pose sensor")
+    master_heartbeat_ms: int = Field(50, ge=10, le=10_000, description="the master's own heartbeat (node 0x7F)")
     node_heartbeat_ms: int = Field(50, ge=10, le=10_000, description="0x1017 written to every node")
     node_heartbeat_timeout_ms: int = Field(
         400, ge=20, le=60_000, description="master's consumer time for each node's heartbeat"
@@ -109,9 +95,7 @@ class CanopenConfig(Section):
     drive_master_timeout_ms: int = Field(
         400, ge=20, le=60_000, description="0x1016 written to the drives: their consumer time for the master"
     )
-    boot_timeout_s: float = Field(
-        5.0, gt=0.0, le=120.0, description="wait for each node's boot-up after NMT reset"
-    )
+    boot_timeout_s: float = Field(5.0, gt=0.0, le=120.0, description="wait for each node's boot-up after NMT reset")
     sdo_timeout_s: float = Field(0.5, gt=0.0, le=10.0)
     enable_timeout_s: float = Field(1.0, gt=0.0, le=30.0, description="wait for the CiA 402 state to follow")
 
@@ -143,14 +127,10 @@ class DrivesConfig(Section):
 class SupervisionConfig(Section):
     """Limits of every supervision path; tests on noisy VMs need about 300 ms or more."""
 
-    pdo_missing_cycles: int = Field(
-        20, ge=1, le=100_000, description="a node's TPDOs missing this many cycles: fault"
-    )
+    pdo_missing_cycles: int = Field(20, ge=1, le=100_000, description="a node's TPDOs missing this many cycles: fault")
     pose_hold_s: float = Field(0.05, ge=0.0, description="stale pose: hold (zero velocity) after this long")
     pose_fault_s: float = Field(0.5, gt=0.0, description="stale pose: fault after this long")
-    tx_error_cycles: int = Field(
-        5, ge=1, le=100_000, description="consecutive cycles with send errors: fault"
-    )
+    tx_error_cycles: int = Field(5, ge=1, le=100_000, description="consecutive cycles with send errors: fault")
     watchdog_late_periods: float = Field(
         20.0, gt=1.0, description="no WATCHDOG=1 once the loop is this many periods late"
     )
@@ -169,13 +149,9 @@ class LimitsConfig(Section):
     workspace_max: Vec3 = (5.0, 5.0, 0.9)
     max_speed: float = Field(0.5, gt=0.0, le=5.0, description="m/s along any setpoint trajectory")
     max_accel: float = Field(2.0, gt=0.0, le=50.0, description="m/s^2 along any setpoint trajectory")
-    approach_speed: float = Field(
-        0.15, gt=0.0, le=5.0, description="m/s of the approach to a trajectory's start"
-    )
+    approach_speed: float = Field(0.15, gt=0.0, le=5.0, description="m/s of the approach to a trajectory's start")
     approach_accel: float = Field(0.5, gt=0.0, le=50.0)
-    approach_tolerance: float = Field(
-        0.01, ge=0.0, description="no approach when the start is this close (m)"
-    )
+    approach_tolerance: float = Field(0.01, ge=0.0, description="no approach when the start is this close (m)")
 
     @model_validator(mode="after")
     def _box(self) -> LimitsConfig:
@@ -197,9 +173,7 @@ class ZenohConfig(Section):
     tls_root_ca: ConfigPath | None = None
     tls_certificate: ConfigPath | None = None
     tls_private_key: ConfigPath | None = None
-    access_control_file: ConfigPath | None = Field(
-        None, description="JSON5 access_control block for this session"
-    )
+    access_control_file: ConfigPath | None = Field(None, description="JSON5 access_control block for this session")
     open_timeout_s: float = Field(10.0, gt=0.0)
 
 
@@ -229,9 +203,7 @@ class LoggingConfig(Section):
     """structlog output."""
 
     level: Literal["debug", "info", "warning", "error"] = "info"
-    format: Literal["auto", "json", "console"] = Field(
-        "auto", description="auto: console on a TTY, else JSON lines"
-    )
+    format: Literal["auto", "json", "console"] = Field("auto", description="auto: console on a TTY, else JSON lines")
 
 
 class DaemonConfig(Section):

@@ -15,9 +15,7 @@ import structlog
 _LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}
 
 
-def configure(
-    level: str = "info", fmt: Literal["auto", "json", "console"] = "auto", stream: object = None
-) -> None:
+def configure(level: str = "info", fmt: Literal["auto", "json", "console"] = "auto", stream: object = None) -> None:
     """Configure structlog (and the stdlib loggers of the libraries) for this process."""
     out = stream if stream is not None else sys.stderr
     tty = bool(getattr(out, "isatty", lambda: False)())
@@ -40,3 +38,6 @@ def configure(
         cache_logger_on_first_use=False,
     )
     logging.basicConfig(level=max(_LEVELS[level], logging.WARNING), stream=out)  # type: ignore[arg-type]
+    # python-can's socketcand client warns whenever a frame spans two of its 1024-byte reads,
+    # which on a busy stream is every few cycles: noise that costs the loop time.
+    logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)

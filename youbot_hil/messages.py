@@ -66,9 +66,7 @@ class HoldSetpoint(Wire):
     kind: Literal["hold"] = "hold"
 
 
-SetpointBody = Annotated[
-    CircleSetpoint | PoseSetpoint | WaypointsSetpoint | HoldSetpoint, Field(discriminator="kind")
-]
+SetpointBody = Annotated[CircleSetpoint | PoseSetpoint | WaypointsSetpoint | HoldSetpoint, Field(discriminator="kind")]
 
 
 class Setpoint(Wire):
@@ -220,9 +218,7 @@ class SimFault(Wire):
     fault: FaultName
     node: int | None = Field(None, ge=1, le=127, description="node ID for node faults")
     code: int | None = Field(None, ge=0, le=0xFFFF, description="EMCY error code")
-    duration_s: float | None = Field(
-        None, gt=0.0, le=86_400.0, description="how long it lasts (None: until cleared)"
-    )
+    duration_s: float | None = Field(None, gt=0.0, le=86_400.0, description="how long it lasts (None: until cleared)")
     value: float | None = Field(None, description="probability, seconds, metres, scale or kg, by fault")
     at_s: float | None = Field(None, ge=0.0, description="scenario files: seconds after start")
 

@@ -70,9 +70,7 @@ class ReferenceStep:
             G[i] = float(np.sum(self.beta[i] * mu))
         return G
 
-    def step(
-        self, chi: Array, chi_prev: Array, omega_meas: Array, chi_d: Array, chi_d_dot: Array, ts: float
-    ) -> Array:
+    def step(self, chi: Array, chi_prev: Array, omega_meas: Array, chi_d: Array, chi_d_dot: Array, ts: float) -> Array:
         """One full cycle: estimator update, gains, sliding mode, damped pseudo-inverse, limits."""
         self.stkf(omega_meas, (chi - chi_prev) / ts)
         e = chi - chi_d  # eq. 26

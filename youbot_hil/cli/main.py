@@ -24,9 +24,7 @@ def _config_check(args: argparse.Namespace) -> int:
     except ConfigError as err:
         print(err, file=sys.stderr)
         return 2
-    summary = (
-        f"robot {cfg.robot}, {cfg.loop.rate_hz:g} Hz, bus {cfg.can.bus}, controller {cfg.controller.name}"
-    )
+    summary = f"robot {cfg.robot}, {cfg.loop.rate_hz:g} Hz, bus {cfg.can.bus}, controller {cfg.controller.name}"
     print(f"{args.file}: ok ({summary})")
     return 0
 
@@ -62,10 +60,21 @@ def _bench(args: argparse.Namespace) -> int:
     return 0 if result["pass"] else 1
 
 
+def _run(args: argparse.Namespace) -> int:
+    from youbot_hil.manager.daemon import run
+
+    return run(Path(args.config) if args.config else None, args.robot)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     p = argparse.ArgumentParser(prog="youbot-hil", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="the controller daemon (systemd Type=notify)")
+    r.add_argument("--config", default=None, help="TOML config (default: embedded defaults)")
+    r.add_argument("--robot", default=None, help="robot name (overrides the config)")
+    r.set_defaults(func=_run)
 
     cfg = sub.add_parser("config", help="configuration files")
     cfg_sub = cfg.add_subparsers(dest="config_cmd", required=True)

@@ -62,9 +62,7 @@ class Phase(enum.Enum):
     TRACKING = "tracking"
 
 
-def make_estimator(
-    params: ControllerParams, name: str, truth: Callable[[], Array] | None
-) -> JacobianEstimator:
+def make_estimator(params: ControllerParams, name: str, truth: Callable[[], Array] | None) -> JacobianEstimator:
     """Build the named estimator."""
     if name == "stkf":
         return STKF(params.stkf)

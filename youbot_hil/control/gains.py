@@ -96,8 +96,7 @@ class FREN:
     def update(self, e: Array) -> Array:
         """Layers 3-4: G = sum beta mu, using only the two non-zero memberships per axis."""
         self.G[:] = [
-            row[j] * (1.0 - f) + row[j + 1] * f
-            for (j, f), row in zip(self._segments(e), self._beta, strict=True)
+            row[j] * (1.0 - f) + row[j + 1] * f for (j, f), row in zip(self._segments(e), self._beta, strict=True)
         ]
         return self.G
 

@@ -177,9 +177,7 @@ def start_of(traj: Trajectory) -> Array:
     return chi_d
 
 
-def with_approach(
-    traj: Trajectory, chi_now: Array, v_max: float, a_max: float, tolerance: float
-) -> Trajectory:
+def with_approach(traj: Trajectory, chi_now: Array, v_max: float, a_max: float, tolerance: float) -> Trajectory:
     """Prefix a speed-limited approach when traj starts farther than tolerance from chi_now."""
     start = start_of(traj)
     if float(np.linalg.norm(start - chi_now)) <= tolerance:

@@ -34,9 +34,9 @@ def wheels_to_twist_matrix(
 ) -> Array:
     """3x4 matrix: (vx, vy, wz) = M @ wheel rad/s (wheelVelocitiesToCartesianVelocity)."""
     g = (front_rear + left_right) / 2.0
-    return np.array(
-        [[-1.0, 1.0, -1.0, 1.0], [1.0, 1.0, -1.0, -1.0], [1.0 / g, 1.0 / g, 1.0 / g, 1.0 / g]]
-    ) * (radius / 4.0)
+    return np.array([[-1.0, 1.0, -1.0, 1.0], [1.0, 1.0, -1.0, -1.0], [1.0 / g, 1.0 / g, 1.0 / g, 1.0 / g]]) * (
+        radius / 4.0
+    )
 
 
 class Odometry:

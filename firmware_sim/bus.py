@@ -1,0 +1,30 @@
+"""How the emulator gets its bus: SocketCAN and virtual buses are opened like the daemon's;
+for ``socketcand://HOST:PORT`` the emulator *is* the bus, so it serves the hub and attaches
+its nodes to it in-process. Either way the nodes see one can.BusABC.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import can
+
+from firmware_sim.hub import SocketcandHub
+from youbot_hil.hardware.bus import open_bus, parse_bus_spec
+
+
+def serve_bus(spec: str, handshake_quiet_s: float = 0.1) -> tuple[can.BusABC, Callable[[], None], SocketcandHub | None]:
+    """(bus for the nodes, a function that closes everything, the hub if one was started)."""
+    s = parse_bus_spec(spec)
+    if s.kind != "socketcand":
+        bus = open_bus(s)
+        return bus, bus.shutdown, None
+    hub = SocketcandHub(s.host, s.port, handshake_quiet_s=handshake_quiet_s)
+    hub.start()
+    bus = hub.attach("emulator")
+
+    def close() -> None:
+        bus.shutdown()
+        hub.stop()
+
+    return bus, close, hub

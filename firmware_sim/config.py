@@ -1,0 +1,60 @@
+"""The emulator's configuration: the simulated robot, its sensor, and where it serves the bus.
+
+Loaded from TOML like the daemon's (``configs/firmware_sim.toml``), with the same
+``file: field: reason`` errors; the bus, Zenoh and logging sections are the daemon's own.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+
+from firmware_sim.plant import PlantParams
+from youbot_hil.config import (
+    REPO_CONFIGS,
+    CanConfig,
+    ConfigPath,
+    LoggingConfig,
+    Section,
+    ZenohConfig,
+    load_config,
+)
+
+
+class PoseSensorConfig(Section):
+    """The end-effector pose sensor."""
+
+    noise_m: float = Field(2e-5, ge=0.0, le=0.1, description="standard deviation per axis (m)")
+    latency_s: float = Field(0.0, ge=0.0, le=1.0, description="age of the reported sample (s)")
+
+
+class EmulatorConfig(Section):
+    """Everything ``firmware-sim`` reads."""
+
+    robot: str = Field("youbot1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    can: CanConfig = CanConfig()
+    drive_eds: ConfigPath = REPO_CONFIGS / "youbot_drive.eds"
+    pose_eds: ConfigPath = REPO_CONFIGS / "youbot_pose_sensor.eds"
+    physics_hz: float = Field(1000.0, ge=100.0, le=20_000.0, description="physics step rate, independent of SYNC")
+    space_replies: bool = Field(False, description="release replies one frame time apart, as a real bus would")
+    handshake_quiet_s: float = Field(0.1, ge=0.0, le=5.0, description="socketcand hub: quiet time after rawmode")
+    encoder_fault_delay_s: float = Field(0.05, gt=0.0, description="a stuck encoder under motion faults after this")
+    truth_decimation: int = Field(1, ge=1, le=100_000, description="ground truth every N SYNCs")
+    plant: PlantParams = PlantParams()
+    pose: PoseSensorConfig = PoseSensorConfig()
+    zenoh: ZenohConfig = ZenohConfig(listen=["tcp/127.0.0.1:7448"])
+    scenario: ConfigPath | None = Field(None, description="time-scripted fault scenario (TOML)")
+    seed: int = 0
+    logging: LoggingConfig = LoggingConfig()
+
+
+def load_emulator_config(path: Path | None, robot: str | None = None, bus: str | None = None) -> EmulatorConfig:
+    """The emulator's config; command-line overrides for the robot name and the bus."""
+    overrides: dict[str, object] = {}
+    if robot:
+        overrides["robot"] = robot
+    cfg = load_config(EmulatorConfig, path, overrides or None)
+    if bus:
+        cfg = cfg.model_copy(update={"can": CanConfig(bus=bus, bitrate=cfg.can.bitrate)})
+    return cfg

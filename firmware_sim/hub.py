@@ -1,0 +1,617 @@
+"""A CAN bus served as a socketcand hub on loopback TCP, for machines whose kernel has no SocketCAN.
+
+The emulator's own CANopen nodes attach in-process (:meth:`SocketcandHub.attach`); the controller, the
+recorder and the tools connect with python-can's ``socketcand`` interface. Every frame that any
+participant sends reaches every other participant, in one global order, as on a real bus.
+
+Only the part of the socketcand protocol that python-can's client uses is served: ``< hi >``,
+``< open CHANNEL >`` (every channel name joins the one bus), ``< rawmode >``, ``< send ... >``,
+``< frame ... >`` and ``< echo >``. One I/O thread multiplexes all sockets with :mod:`selectors`.
+"""
+
+from __future__ import annotations
+
+import binascii
+import contextlib
+import dataclasses
+import itertools
+import queue
+import selectors
+import socket
+import threading
+import time
+from collections.abc import Callable
+from types import TracebackType
+from typing import Final, Self
+
+import can
+import structlog
+
+__all__ = ["HubBus", "HubStats", "SocketcandHub"]
+
+_log = structlog.get_logger(__name__)
+
+_STD_ID_MAX: Final = 0x7FF
+_EXT_ID_MAX: Final = 0x1FFFFFFF
+_MAX_DATA: Final = 8
+#: Longest ``< ... >`` message accepted from a client; the longest valid one is about 45 bytes.
+_MAX_MESSAGE: Final = 512
+_RECV_SIZE: Final = 65536
+#: Malformed messages logged in full per client before the log is thinned to every 1000th.
+_LOG_MALFORMED_FIRST: Final = 10
+_EXCERPT: Final = 60
+
+_HEX_DIGITS: Final = b"0123456789abcdefABCDEF"
+#: Every 1- or 2-digit hex token, in any letter case, to its value: parses and validates in one lookup.
+_BYTE_TOKENS: Final[dict[bytes, int]] = {
+    token: int(token, 16)
+    for token in (bytes(chars) for n in (1, 2) for chars in itertools.product(_HEX_DIGITS, repeat=n))
+}
+
+_FRAME_STD: Final = b"< frame %03X %d.%06d %s >"
+_FRAME_EXT: Final = b"< frame %08X %d.%06d %s >"
+_HI: Final = b"< hi >"
+_OK: Final = b"< ok >"
+_ECHO: Final = b"< echo >"
+
+# Client protocol states, as in socketcand: greeted, bus opened (BCM mode), raw mode (on the bus).
+_NO_BUS: Final = 0
+_BCM: Final = 1
+_RAW: Final = 2
+
+_READ: Final = selectors.EVENT_READ
+_WRITE: Final = selectors.EVENT_WRITE
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class HubStats:
+    """Counters since :meth:`SocketcandHub.start`."""
+
+    clients: int  #: TCP clients connected now
+    frames: int  #: frames put on the bus, by all participants
+    bytes_in: int  #: bytes read from TCP clients
+    bytes_out: int  #: bytes written to TCP clients
+    malformed: int  #: client messages dropped as malformed or unknown
+    dropped_clients: int  #: clients the hub disconnected (output backlog over the limit)
+
+
+class _Client:
+    """One TCP connection. ``outbuf`` is shared with sending threads under the hub lock."""
+
+    __slots__ = (
+        "bad_run",
+        "close_reason",
+        "ctrl",
+        "dropped",
+        "inbuf",
+        "malformed",
+        "outbuf",
+        "peer",
+        "quiet_until",
+        "release_on_input",
+        "sock",
+        "state",
+        "want_write",
+        "writable",
+    )
+
+    def __init__(self, sock: socket.socket, peer: str) -> None:
+        self.sock = sock
+        self.peer = peer
+        self.state = _NO_BUS
+        self.inbuf = b""  # the unparsed tail of the input: a message split across reads
+        self.bad_run = False  # inside a run of bad bytes that was already counted once
+        self.ctrl = bytearray()  # handshake replies: always written before, never with, frames
+        self.outbuf = bytearray()  # frames and echo replies, in bus order
+        self.quiet_until = 0.0  # monotonic time before which outbuf is held back; 0 = not held
+        self.release_on_input = False  # the next input from the client ends the hold early
+        self.want_write = False  # registered for EVENT_WRITE
+        self.writable = True  # the last send was not short
+        self.malformed = 0
+        self.close_reason: str | None = None  # set to have the I/O thread close the connection
+        self.dropped = False
+
+
+class SocketcandHub:
+    """A CAN bus shared by socketcand TCP clients and in-process :class:`HubBus` participants.
+
+    ``handshake_quiet_s``: python-can's client reads each handshake reply with one ``recv`` and compares
+    it exactly, and it sends nothing after ``< rawmode >`` until its constructor returns. A frame written
+    right after the rawmode ``< ok >`` can reach the client's socket before that ``recv`` runs and be read
+    together with the ``< ok >``, and the client then fails with "Expected '< ok >' got ...". TCP gives no
+    sign of when the peer has read the ``< ok >``, so frames for a new client are queued from the moment it
+    enters raw mode (nothing is lost) but written only ``handshake_quiet_s`` after the ``< ok >``, or as soon
+    as the client sends anything later, which proves its constructor has returned.
+
+    ``max_client_backlog_bytes``: the frames queued in the hub for one client (beyond what the kernel
+    buffers hold); a client whose backlog passes it is disconnected, so it never blocks the bus.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 29536,
+        *,
+        handshake_quiet_s: float = 0.1,
+        max_client_backlog_bytes: int = 4_000_000,
+    ) -> None:
+        self.host = host
+        self.port = port
+        self._quiet_s = handshake_quiet_s
+        self._max_backlog = max_client_backlog_bytes
+        # _lock serialises the bus: every frame is dispatched to all participants under it, which gives
+        # one global order. It also guards the client output buffers and the participant tuples.
+        self._lock = threading.Lock()
+        self._receivers: tuple[_Client, ...] = ()  # clients in raw mode (copy-on-write)
+        self._locals: tuple[HubBus, ...] = ()
+        self._observers: tuple[Callable[[can.Message], None], ...] = ()
+        self._clients: list[_Client] = []  # all connections; the I/O thread's own
+        self._listener: socket.socket | None = None
+        self._selector: selectors.BaseSelector | None = None
+        self._wake_r: socket.socket | None = None
+        self._wake_w: socket.socket | None = None
+        self._wake_pending = False
+        self._thread: threading.Thread | None = None
+        self._started = False
+        self._stopping = False
+        self._stopped = False
+        self._frames = 0
+        self._bytes_in = 0
+        self._bytes_out = 0
+        self._malformed = 0
+        self._dropped = 0
+
+    # ----------------------------------------------------------------- lifecycle
+
+    def start(self) -> None:
+        """Bind and listen (port 0 picks a free port, then read :attr:`port`), start the I/O thread."""
+        if self._started:
+            raise RuntimeError("SocketcandHub.start() called twice")
+        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            listener.bind((self.host, self.port))
+            listener.listen(64)
+            listener.setblocking(False)
+        except OSError:
+            listener.close()
+            raise
+        self.port = listener.getsockname()[1]
+        wake_r, wake_w = socket.socketpair()
+        wake_r.setblocking(False)
+        wake_w.setblocking(False)
+        selector = selectors.DefaultSelector()
+        selector.register(listener, _READ)
+        selector.register(wake_r, _READ)
+        self._listener, self._wake_r, self._wake_w, self._selector = listener, wake_r, wake_w, selector
+        self._started = True
+        self._thread = threading.Thread(target=self._run, name=f"socketcand-hub:{self.port}", daemon=True)
+        self._thread.start()
+        _log.info("hub listening", host=self.host, port=self.port)
+
+    def stop(self) -> None:
+        """Close every connection and the listener, join the I/O thread, detach local participants."""
+        if self._stopped:
+            return
+        self._stopped = True
+        thread = self._thread
+        if thread is not None:
+            self._stopping = True
+            assert self._wake_w is not None
+            # Full: the thread is awake anyway. Broken pipe: it saw _stopping and closed its end already.
+            with contextlib.suppress(OSError):
+                self._wake_w.send(b"\0")
+            thread.join()
+        with self._lock:
+            local_buses, self._locals = self._locals, ()
+        for bus in local_buses:
+            bus._detached_by_hub()
+        if self._wake_w is not None:
+            self._wake_w.close()
+        _log.info("hub stopped", port=self.port, **dataclasses.asdict(self.stats()))
+
+    def __enter__(self) -> Self:
+        if not self._started:
+            self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    # ----------------------------------------------------------------- public API
+
+    def attach(self, name: str) -> HubBus:
+        """A new in-process participant; ``shutdown()`` it to detach."""
+        if self._stopped:
+            raise RuntimeError("hub is stopped")
+        bus = HubBus(self, name)
+        with self._lock:
+            self._locals = (*self._locals, bus)
+        return bus
+
+    def add_observer(self, callback: Callable[[can.Message], None]) -> None:
+        """Call ``callback`` once for every frame on the bus, in bus order.
+
+        It runs in the thread that put the frame on the bus: the hub's I/O thread for a TCP client's
+        frame, the caller of :meth:`HubBus.send` for a local one.
+        It runs with the bus locked: keep it short, treat the message as read-only, and never call the hub
+        (send, stats) from it. An exception it raises is logged and does not stop the bus.
+        """
+        with self._lock:
+            self._observers = (*self._observers, callback)
+
+    def stats(self) -> HubStats:
+        """A consistent snapshot of the counters."""
+        with self._lock:
+            return HubStats(
+                clients=len(self._clients),
+                frames=self._frames,
+                bytes_in=self._bytes_in,
+                bytes_out=self._bytes_out,
+                malformed=self._malformed,
+                dropped_clients=self._dropped,
+            )
+
+    # ----------------------------------------------------------------- the bus
+
+    def _dispatch_locked(self, arb_id: int, is_ext: bool, data: bytes, source: _Client | HubBus) -> bool:
+        """Put one frame on the bus; the caller holds ``_lock``. True if a client got bytes to write."""
+        ns = time.time_ns()
+        self._frames += 1
+        queued = False
+        receivers = self._receivers
+        if receivers:
+            sec, rem = divmod(ns, 1_000_000_000)
+            line = (_FRAME_EXT if is_ext else _FRAME_STD) % (
+                arb_id,
+                sec,
+                rem // 1000,
+                binascii.hexlify(data).upper(),
+            )
+            limit = self._max_backlog
+            for client in receivers:
+                if client is not source:
+                    buf = client.outbuf
+                    buf += line
+                    queued = True
+                    if len(buf) > limit:
+                        self._drop_locked(client, f"output backlog over {limit} bytes")
+        if self._locals or self._observers:
+            msg = can.Message(timestamp=ns / 1e9, arbitration_id=arb_id, is_extended_id=is_ext, data=data, is_rx=True)
+            for bus in self._locals:
+                if bus is not source:
+                    bus._queue.put(msg)
+            for observer in self._observers:
+                try:
+                    observer(msg)
+                except Exception:
+                    _log.exception("hub observer failed", observer=repr(observer))
+        return queued
+
+    def _send_local(self, bus: HubBus, msg: can.Message) -> None:
+        if msg.is_fd or msg.is_remote_frame or msg.is_error_frame:
+            raise can.CanOperationError("socketcand hub carries only classic CAN data frames")
+        arb_id: int = msg.arbitration_id
+        is_ext: bool = msg.is_extended_id
+        if not 0 <= arb_id <= (_EXT_ID_MAX if is_ext else _STD_ID_MAX):
+            raise can.CanOperationError(f"CAN id {arb_id:#x} out of range")
+        data = bytes(msg.data)
+        if len(data) > _MAX_DATA:
+            raise can.CanOperationError(f"{len(data)} data bytes, at most {_MAX_DATA}")
+        with self._lock:
+            if bus not in self._locals:
+                raise can.CanOperationError(f"hub participant {bus.channel_info!r} is detached")
+            if self._dispatch_locked(arb_id, is_ext, data, bus):
+                self._wake()
+
+    def _detach(self, bus: HubBus) -> None:
+        with self._lock:
+            self._locals = tuple(b for b in self._locals if b is not bus)
+
+    def _drop_locked(self, client: _Client, reason: str) -> None:
+        """Take a client off the bus now; the I/O thread closes it. Caller holds ``_lock``."""
+        client.close_reason = reason
+        client.dropped = True
+        self._receivers = tuple(c for c in self._receivers if c is not client)
+
+    def _wake(self) -> None:
+        """Make the I/O thread run a flush soon (callable from any thread)."""
+        if self._wake_pending or self._wake_w is None:
+            return
+        self._wake_pending = True
+        with contextlib.suppress(OSError):  # full (a wake-up is pending anyway) or closed by stop()
+            self._wake_w.send(b"\0")
+
+    # ----------------------------------------------------------------- I/O thread
+
+    def _run(self) -> None:
+        assert self._selector is not None and self._listener is not None
+        selector, listener, wake_r = self._selector, self._listener, self._wake_r
+        try:
+            while not self._stopping:
+                for key, mask in selector.select(self._select_timeout()):
+                    if key.fileobj is listener:
+                        self._accept(listener, selector)
+                    elif key.fileobj is wake_r:
+                        try:
+                            while wake_r.recv(4096):
+                                pass
+                        except BlockingIOError:
+                            pass
+                        # Cleared after draining: a wake-up that finds it still set has its frames
+                        # queued before the flush below, which sends them.
+                        self._wake_pending = False
+                    else:
+                        client: _Client = key.data
+                        if mask & _WRITE:
+                            client.writable = True
+                        if mask & _READ and client.close_reason is None:
+                            try:
+                                self._read(client)
+                            except Exception as exc:  # a bug must cost one client, never the bus
+                                _log.exception("hub client handler failed", peer=client.peer)
+                                client.close_reason = f"internal error: {exc!r}"
+                self._flush(selector)
+        except Exception:
+            _log.exception("hub I/O thread failed")
+        finally:
+            for client in list(self._clients):
+                self._close(client, selector, "hub stopping")
+            selector.close()
+            listener.close()
+            if wake_r is not None:
+                wake_r.close()
+
+    def _select_timeout(self) -> float | None:
+        held = [c.quiet_until for c in self._clients if c.quiet_until]
+        if not held:
+            return None
+        return max(0.0, min(held) - time.monotonic())
+
+    def _accept(self, listener: socket.socket, selector: selectors.BaseSelector) -> None:
+        while True:
+            try:
+                sock, addr = listener.accept()
+            except BlockingIOError:
+                return
+            except OSError as exc:  # e.g. out of file descriptors: keep serving the others
+                _log.error("hub accept failed", error=str(exc))
+                return
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            client = _Client(sock, f"{addr[0]}:{addr[1]}")
+            client.ctrl += _HI
+            selector.register(sock, _READ, client)
+            with self._lock:
+                self._clients.append(client)
+            _log.info("hub client connected", peer=client.peer)
+
+    def _read(self, client: _Client) -> None:
+        try:
+            data = client.sock.recv(_RECV_SIZE)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            client.close_reason = f"receive failed: {exc}"
+            return
+        if not data:
+            client.close_reason = "closed by peer"
+            return
+        # Ack at once: python-can's client does not set TCP_NODELAY by default, and Nagle's algorithm
+        # there would otherwise hold each burst's later frames until a delayed ack (up to 40 ms).
+        client.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK, 1)
+        self._bytes_in += len(data)
+        if client.release_on_input:
+            client.release_on_input = False
+            client.quiet_until = 0.0
+        self._parse(client, client.inbuf + data if client.inbuf else data)
+        if client.quiet_until:
+            client.release_on_input = True
+
+    def _parse(self, client: _Client, buf: bytes) -> None:
+        """Handle every complete ``< ... >`` message in ``buf``; keep an incomplete tail for later."""
+        n = len(buf)
+        pos = 0
+        find = buf.find
+        while pos < n:
+            start = find(b"<", pos)
+            stray_end = n if start < 0 else start
+            if stray_end > pos:
+                if not client.bad_run and not buf[pos:stray_end].isspace():
+                    self._reject(client, "bytes outside a message", buf[pos:stray_end])
+                    client.bad_run = True
+                if start < 0:
+                    pos = n
+                    break
+            client.bad_run = False
+            end = find(b">", start + 1)
+            reopen = find(b"<", start + 1, n if end < 0 else end)
+            if reopen >= 0:
+                self._reject(client, "message not closed", buf[start:reopen])
+                pos = reopen
+                continue
+            if end < 0:
+                if n - start > _MAX_MESSAGE:
+                    self._reject(client, "message too long", buf[start:])
+                    client.bad_run = True  # its tail, up to the next '<', is not counted again
+                    pos = n
+                else:
+                    pos = start
+                break
+            if end - start > _MAX_MESSAGE:
+                self._reject(client, "message too long", buf[start : end + 1])
+            else:
+                self._command(client, buf[start + 1 : end])
+            pos = end + 1
+        client.inbuf = buf[pos:] if pos < n else b""
+
+    def _command(self, client: _Client, body: bytes) -> None:
+        tokens = body.split()
+        if not tokens:
+            self._reject(client, "empty message", body)
+            return
+        command = tokens[0]
+        if command == b"send":
+            if client.state == _NO_BUS:
+                self._reject(client, "send before open", body)
+                return
+            frame = _parse_send(tokens)
+            if isinstance(frame, str):
+                self._reject(client, frame, body)
+                return
+            with self._lock:
+                self._dispatch_locked(*frame, client)
+        elif command == b"echo" and len(tokens) == 1:
+            if client.state == _RAW:
+                with self._lock:
+                    client.outbuf += _ECHO  # in bus order, after the frames queued before it
+            else:
+                client.ctrl += _ECHO
+        elif command == b"open" and len(tokens) == 2 and client.state == _NO_BUS:
+            client.state = _BCM
+            client.ctrl += _OK
+            _log.info("hub client opened bus", peer=client.peer, channel=tokens[1].decode("ascii", "replace"))
+        elif command == b"rawmode" and len(tokens) == 1 and client.state == _BCM:
+            client.state = _RAW
+            client.ctrl += _OK
+            if self._quiet_s > 0:
+                client.quiet_until = time.monotonic() + self._quiet_s
+            with self._lock:
+                self._receivers = (*self._receivers, client)
+        else:
+            self._reject(client, "unsupported command", body)
+
+    def _reject(self, client: _Client, reason: str, raw: bytes) -> None:
+        self._malformed += 1
+        client.malformed += 1
+        if client.malformed <= _LOG_MALFORMED_FIRST or client.malformed % 1000 == 0:
+            _log.warning(
+                "hub dropped malformed message",
+                peer=client.peer,
+                reason=reason,
+                message=raw[:_EXCERPT].decode("ascii", "backslashreplace"),
+                count=client.malformed,
+            )
+
+    def _flush(self, selector: selectors.BaseSelector) -> None:
+        """Write what each client has pending, in as few ``send`` calls as possible; close the doomed."""
+        now = time.monotonic()
+        doomed: list[_Client] = []
+        with self._lock:
+            for client in self._clients:
+                if client.close_reason is None and client.writable:
+                    sock = client.sock
+                    try:
+                        if client.ctrl:
+                            sent = sock.send(client.ctrl)
+                            del client.ctrl[:sent]
+                            self._bytes_out += sent
+                        if client.quiet_until and now >= client.quiet_until:
+                            client.quiet_until = 0.0
+                        if client.outbuf and not client.ctrl and not client.quiet_until:
+                            sent = sock.send(client.outbuf)
+                            del client.outbuf[:sent]
+                            self._bytes_out += sent
+                    except BlockingIOError:
+                        pass
+                    except OSError as exc:
+                        client.close_reason = f"send failed: {exc}"
+                if client.close_reason is not None:
+                    doomed.append(client)
+                    continue
+                pending = bool(client.ctrl) or (bool(client.outbuf) and not client.quiet_until)
+                client.writable = not pending
+                if pending != client.want_write:
+                    client.want_write = pending
+                    selector.modify(client.sock, _READ | _WRITE if pending else _READ, client)
+        for client in doomed:
+            self._close(client, selector, client.close_reason or "")
+
+    def _close(self, client: _Client, selector: selectors.BaseSelector, reason: str) -> None:
+        with self._lock:
+            self._clients.remove(client)
+            self._receivers = tuple(c for c in self._receivers if c is not client)
+            backlog = len(client.outbuf)
+            if client.dropped:
+                self._dropped += 1
+        selector.unregister(client.sock)
+        client.sock.close()
+        if client.dropped:
+            _log.warning("hub dropped client", peer=client.peer, reason=reason, backlog_bytes=backlog)
+        else:
+            _log.info("hub client disconnected", peer=client.peer, reason=reason)
+
+
+def _parse_send(tokens: list[bytes]) -> tuple[int, bool, bytes] | str:
+    """``send ID LEN B0 B1 ...`` to (id, extended, data), or the reason it is malformed.
+
+    A 3-digit ID is standard and any other length extended, as python-can's client reads frames (real
+    socketcand takes only 8 digits as extended); LEN and the bytes are hex, 1 or 2 digits each.
+    """
+    if len(tokens) < 3:
+        return "send: too few fields"
+    id_token = tokens[1]
+    if len(id_token) > 8 or id_token.translate(None, _HEX_DIGITS):
+        return "send: bad id"
+    arb_id = int(id_token, 16)
+    is_ext = len(id_token) != 3
+    if arb_id > (_EXT_ID_MAX if is_ext else _STD_ID_MAX):
+        return "send: id out of range"
+    length = _BYTE_TOKENS.get(tokens[2])
+    if length is None or length > _MAX_DATA:
+        return "send: bad length"
+    if len(tokens) != 3 + length:
+        return "send: length does not match the data bytes"
+    try:
+        data = bytes(map(_BYTE_TOKENS.__getitem__, tokens[3:]))
+    except KeyError:
+        return "send: bad data byte"
+    return arb_id, is_ext, data
+
+
+class HubBus(can.BusABC):
+    """An in-process participant of a :class:`SocketcandHub`; make it with :meth:`SocketcandHub.attach`.
+
+    Thread-safe. It receives every frame that the other participants send, never its own.
+    Received messages are shared with the other local participants and observers: treat them as read-only.
+    Its receive queue is unbounded: a participant must keep reading.
+    """
+
+    def __init__(self, hub: SocketcandHub, name: str) -> None:
+        self._hub = hub
+        self._queue: queue.SimpleQueue[can.Message | None] = queue.SimpleQueue()
+        self.channel_info = f"socketcand hub {hub.host}:{hub.port} participant {name!r}"
+        super().__init__(channel=name)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Put ``msg`` on the bus (``timeout`` is ignored: sending never blocks on a slow reader)."""
+        if self._is_shutdown:
+            raise can.CanOperationError(f"{self.channel_info} is shut down")
+        self._hub._send_local(self, msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self._is_shutdown:
+            raise can.CanOperationError(f"{self.channel_info} is shut down")
+        try:
+            msg = self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None, False
+        if msg is None:  # detached: keep the marker for later calls
+            self._queue.put(None)
+            raise can.CanOperationError(f"{self.channel_info} is detached from the hub")
+        return msg, False
+
+    def _detached_by_hub(self) -> None:
+        self._queue.put(None)
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        self._hub._detach(self)
+        self._queue.put(None)

@@ -1,0 +1,87 @@
+"""``firmware-sim`` serving the bus: the emulator, its Zenoh link, signals, until stopped."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from types import FrameType
+
+import can
+import structlog
+
+from firmware_sim.config import EmulatorConfig
+from firmware_sim.emulator import Emulator
+from firmware_sim.faults import FaultError, load_scenario
+from firmware_sim.zenoh_link import SimLink
+from youbot_hil.transport.keys import Keys
+from youbot_hil.transport.session import SessionError, open_session
+
+log = structlog.get_logger("firmware_sim.serve")
+
+
+def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
+    """Serve cfg.can.bus until SIGTERM/SIGINT; exit code."""
+    from firmware_sim.bus import serve_bus
+
+    try:
+        bus, close_bus, hub = serve_bus(cfg.can.bus, cfg.handshake_quiet_s)
+    except (can.CanError, OSError, ValueError) as err:
+        print(f"firmware-sim: cannot serve {cfg.can.bus}: {err}", file=sys.stderr)
+        return 1
+    link: SimLink | None = None
+    session = None
+    if with_zenoh:
+        try:
+            session = open_session(cfg.zenoh)
+        except SessionError as err:
+            close_bus()
+            print(f"firmware-sim: {err}", file=sys.stderr)
+            return 1
+        link = SimLink(session, Keys(cfg.robot))
+    emu = Emulator(cfg, bus, on_event=link.event if link else None, on_truth=link.truth if link else None)
+    if cfg.scenario is not None:
+        try:
+            emu.faults.load(load_scenario(cfg.scenario), emu.clock())
+        except (OSError, ValueError) as err:
+            close_bus()
+            print(f"firmware-sim: scenario {cfg.scenario}: {err}", file=sys.stderr)
+            return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    emu.start()
+    log.info(
+        "serving",
+        bus=cfg.can.bus,
+        robot=cfg.robot,
+        hub=hub is not None,
+        zenoh=cfg.zenoh.listen if link else None,
+    )
+    try:
+        while not stop.is_set():
+            emu.poll(0.002)
+            if link is not None:
+                for f in link.faults():
+                    if isinstance(f, str):
+                        link.event("rejected", f, {})
+                        log.warning("fault rejected", reason=f)
+                        continue
+                    try:
+                        emu.inject(f)
+                    except FaultError as err:
+                        link.event("rejected", str(err), f.model_dump(exclude_none=True))
+                        log.warning("fault rejected", reason=str(err))
+    finally:
+        s = emu.stats
+        log.info("stopping", frames_rx=s.frames_rx, frames_tx=s.frames_tx, syncs=s.syncs, dropped=s.dropped)
+        if link is not None:
+            link.close()
+        if session is not None:
+            session.close()
+        close_bus()
+    return 0

@@ -1,0 +1,72 @@
+"""Rolling timing statistics of the loop: period jitter, compute time, feedback latency.
+
+Each cycle writes three numbers into preallocated rings (no allocation on the hot path);
+percentiles are computed only when the timing telemetry goes out (decimated).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class TimingSummary:
+    """Percentiles over the window, in microseconds, and the counters."""
+
+    jitter_p50_us: float
+    jitter_p99_us: float
+    jitter_p999_us: float
+    jitter_max_us: float
+    compute_p50_us: float
+    compute_p99_us: float
+    latency_p50_us: float
+    latency_p99_us: float
+    samples: int
+
+
+class LoopStats:
+    """Rings of the last ``window`` cycles, and counters since start."""
+
+    def __init__(self, window: int) -> None:
+        self.window = window
+        self.jitter = np.zeros(window)
+        self.compute = np.zeros(window)
+        self.latency = np.zeros(window)
+        self.n = 0
+        self.overruns = 0
+        self.skipped = 0
+        self.last_jitter_us = 0.0
+        self.last_compute_us = 0.0
+        self.last_latency_us = 0.0
+
+    def add(self, jitter_us: float, compute_us: float, latency_us: float) -> None:
+        """One cycle's figures."""
+        i = self.n % self.window
+        self.jitter[i] = jitter_us
+        self.compute[i] = compute_us
+        self.latency[i] = latency_us
+        self.n += 1
+        self.last_jitter_us, self.last_compute_us, self.last_latency_us = jitter_us, compute_us, latency_us
+
+    def summary(self) -> TimingSummary:
+        """Percentiles over what the window holds."""
+        m = min(self.n, self.window)
+        if m == 0:
+            return TimingSummary(0, 0, 0, 0, 0, 0, 0, 0, 0)
+        j, c, lat = np.abs(self.jitter[:m]), self.compute[:m], self.latency[:m]
+        pj = np.percentile(j, [50, 99, 99.9])
+        pc = np.percentile(c, [50, 99])
+        pl = np.percentile(lat, [50, 99])
+        return TimingSummary(
+            float(pj[0]),
+            float(pj[1]),
+            float(pj[2]),
+            float(j.max()),
+            float(pc[0]),
+            float(pc[1]),
+            float(pl[0]),
+            float(pl[1]),
+            m,
+        )

@@ -1,0 +1,1 @@
+"""Zenoh transport: sessions from config, the key space, inbound admission, outbound telemetry."""
