@@ -1,96 +1,30 @@
 """``youbot-hil``: the daemon, the recorder and the tools, as subcommands.
 
-Each subcommand imports what it needs when it runs, so a quick tool (status, cmd) does not
-pay for matplotlib or the control stack. Exit codes: 0 success, 1 failure of the action,
-2 bad usage or an invalid config.
+Each group of subcommands lives in its own module with a ``register(subparsers)`` function;
+handlers import what they need when they run, so a quick tool (status, cmd) does not pay for
+matplotlib or the control stack. Exit codes: 0 success, 1 failure of the action, 2 bad usage
+or an invalid config.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import importlib
 import sys
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
 Handler = Callable[[argparse.Namespace], int]
 
-
-def _config_check(args: argparse.Namespace) -> int:
-    from youbot_hil.config import ConfigError, load_daemon_config
-
-    try:
-        cfg = load_daemon_config(Path(args.file))
-    except ConfigError as err:
-        print(err, file=sys.stderr)
-        return 2
-    summary = f"robot {cfg.robot}, {cfg.loop.rate_hz:g} Hz, bus {cfg.can.bus}, controller {cfg.controller.name}"
-    print(f"{args.file}: ok ({summary})")
-    return 0
-
-
-def _schema(args: argparse.Namespace) -> int:
-    from youbot_hil.config import DaemonConfig
-    from youbot_hil.messages import schemas
-
-    out = {"config": {"DaemonConfig": DaemonConfig.model_json_schema()}, "messages": schemas()}
-    if args.name:
-        merged = {**out["config"], **out["messages"]}
-        if args.name not in merged:
-            print(f"unknown schema {args.name!r}; known: {', '.join(sorted(merged))}", file=sys.stderr)
-            return 2
-        out = merged[args.name]
-    print(json.dumps(out, indent=2))
-    return 0
-
-
-def _bench(args: argparse.Namespace) -> int:
-    from youbot_hil.bench import step
-
-    if args.what != "step":
-        print(f"bench {args.what}: not available in this build", file=sys.stderr)
-        return 2
-    result = step.run(steps=args.steps)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        from youbot_hil.cli.report import print_table
-
-        print_table("controller step", result)
-    return 0 if result["pass"] else 1
-
-
-def _run(args: argparse.Namespace) -> int:
-    from youbot_hil.manager.daemon import run
-
-    return run(Path(args.config) if args.config else None, args.robot)
+#: modules that register subcommands, in help order
+GROUPS = ("youbot_hil.cli.core",)
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
-    p = argparse.ArgumentParser(prog="youbot-hil", description=__doc__.splitlines()[0] if __doc__ else None)
+    p = argparse.ArgumentParser(prog="youbot-hil", description="model-free youBot control over CANopen")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
-
-    r = sub.add_parser("run", help="the controller daemon (systemd Type=notify)")
-    r.add_argument("--config", default=None, help="TOML config (default: embedded defaults)")
-    r.add_argument("--robot", default=None, help="robot name (overrides the config)")
-    r.set_defaults(func=_run)
-
-    cfg = sub.add_parser("config", help="configuration files")
-    cfg_sub = cfg.add_subparsers(dest="config_cmd", required=True)
-    check = cfg_sub.add_parser("check", help="validate a config file")
-    check.add_argument("file")
-    check.set_defaults(func=_config_check)
-
-    sch = sub.add_parser("schema", help="print the JSON schemas of the config and the wire messages")
-    sch.add_argument("name", nargs="?", help="only this model")
-    sch.set_defaults(func=_schema)
-
-    b = sub.add_parser("bench", help="benchmarks against a baseline measured in the same run")
-    b.add_argument("what", choices=["step"])
-    b.add_argument("--json", action="store_true")
-    b.add_argument("--steps", type=int, default=20_000)
-    b.set_defaults(func=_bench)
+    for name in GROUPS:
+        importlib.import_module(name).register(sub)
     return p
 
 
