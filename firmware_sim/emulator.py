@@ -272,7 +272,8 @@ class Emulator:
             self._schedule(cob_id, data, self.now)
 
     def _schedule(self, cob_id: int, data: bytes, now: float) -> None:
-        if self.faults.frame_loss > 0.0 and self.rng.random() < self.faults.frame_loss:
+        f = self.faults
+        if f.frame_loss > 0.0 and f.frame_loss_node in (None, cob_id & 0x7F) and self.rng.random() < f.frame_loss:
             self.stats.dropped += 1
             return
         release = now + self.faults.extra_latency_s

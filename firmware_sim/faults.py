@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import structlog
 
+from firmware_sim.drive_node import error_register_for
 from youbot_hil.hardware.canopen_ids import EmcyCode
 from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, POSE_NODE_ID
 from youbot_hil.messages import SimFault, SimFaultScenario
@@ -43,6 +44,7 @@ class FaultInjector:
         self.emu = emulator
         self.on_event = on_event
         self.frame_loss = 0.0
+        self.frame_loss_node: int | None = None  # None: every node's frames
         self.extra_latency_s = 0.0
         self._undo: list[tuple[float, int, Callable[[], None], str]] = []
         self._scripted: list[tuple[float, int, SimFault]] = []
@@ -85,7 +87,9 @@ class FaultInjector:
             if nid == POSE_NODE_ID:
                 emu.pose.emcy(code, register=0x81)
             else:
-                emu.drive(nid).raise_fault(code, 0x80, now)
+                # the error register bit follows the code's class (over-current sets the current bit);
+                # it was always 0x80 (manufacturer), whatever the code
+                emu.drive(nid).raise_fault(code, error_register_for(code), now)
             desc = f"node {nid} EMCY 0x{code:04X}"
         elif kind == "stuck_encoder":
             drive = emu.drive(self._node(fault, DRIVE_NODE_IDS))
@@ -104,8 +108,11 @@ class FaultInjector:
             p = self._value(fault)
             if not 0.0 <= p <= 1.0:
                 raise FaultError("frame_loss value is a probability in [0, 1]")
+            if fault.node is not None and fault.node not in all_nodes:
+                raise FaultError(f"frame_loss node must be in {all_nodes}")
             self.frame_loss = p
-            desc = f"frame loss p = {p}"
+            self.frame_loss_node = fault.node
+            desc = f"frame loss p = {p}" + (f" on node {fault.node}" if fault.node is not None else "")
             undo = lambda: setattr(self, "frame_loss", 0.0)  # noqa: E731
         elif kind == "extra_latency":
             s = self._value(fault)

@@ -45,20 +45,27 @@ class BusError(Exception):
         self.transient = transient
 
 
+_LINK_LOST = (BrokenPipeError, ConnectionResetError, ConnectionAbortedError, ConnectionRefusedError)
+
+
 def classify(err: BaseException, action: str) -> BusError:
-    """Turn a python-can or socket error into a BusError with a reason an operator understands."""
-    code = getattr(err, "error_code", None) or getattr(err, "errno", None)
-    if code is None and err.__cause__ is not None:
-        code = getattr(err.__cause__, "errno", None)
+    """Turn a python-can or socket error into a BusError with a reason an operator understands.
+
+    python-can wraps socket errors in CanError (with a traceback in the message), so the
+    cause is looked at first.
+    """
+    cause = err.__cause__ if err.__cause__ is not None else err
+    code = getattr(err, "error_code", None) or getattr(cause, "errno", None)
     if code == errno.ENOBUFS:
         return BusError(f"{action}: transmit queue full (ENOBUFS)", transient=True)
     if code == errno.ENETDOWN:
         return BusError(f"{action}: bus down (ENETDOWN)")
     if code in (errno.ENODEV, errno.ENXIO):
         return BusError(f"{action}: CAN interface gone ({errno.errorcode[code]})")
-    if isinstance(err, (BrokenPipeError, ConnectionResetError, ConnectionAbortedError, ConnectionRefusedError)):
-        return BusError(f"{action}: connection to the bus hub lost ({type(err).__name__})")
-    return BusError(f"{action}: {err}")
+    if isinstance(cause, _LINK_LOST):
+        return BusError(f"{action}: connection to the bus hub lost ({type(cause).__name__})")
+    first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    return BusError(f"{action}: {first_line}")
 
 
 @dataclass

@@ -173,6 +173,7 @@ class ControlLoop:
         self._rate_limited_since = 0
         self._rate_event_at = 0.0
         self.last_wake = 0.0
+        self._cmd_seq = 0
 
     # ================================================================= running
 
@@ -310,11 +311,19 @@ class ControlLoop:
                 self._rate_event_at = now - 1.0
             self._rate_limited_since += 1
             return
-        self._event("rejected", f"rejected input on {r.key}", reason=r.reason, detail={"key": r.key, "bytes": r.size})
+        self._event(
+            "rejected",
+            f"rejected input on {r.key}",
+            reason=r.reason,
+            detail={"key": r.key, "bytes": r.size, "seq": r.seq},
+        )
 
     def _command(self, cmd: Command, now: float) -> None:
         st = self.lifecycle.state
         c = cmd.command
+        self._cmd_seq = cmd.seq
+        if self._command_refusal(cmd, st) is None:
+            self._event("info", f"command {c} accepted", detail={"command": c, "seq": cmd.seq, "state": st.value})
         if c == "estop":
             self.counters.estops += 1
             self._estop = True
@@ -323,36 +332,42 @@ class ControlLoop:
                 self.lifecycle.to(State.INACTIVE, "estop")
             else:
                 self._event("info", "estop", reason="estop", detail={"state": st.value})
+        elif (why := self._command_refusal(cmd, st)) is not None:
+            self._refuse(c, why)
         elif c == "activate":
-            if st is not State.INACTIVE:
-                self._refuse(c, f"activate needs inactive, not {st.value}")
-                return
             self._activated_at = now
             self._estop = False
             self.lifecycle.to(State.ACTIVE, "activate")
         elif c == "deactivate":
-            if st is not State.ACTIVE:
-                self._refuse(c, f"deactivate needs active, not {st.value}")
-                return
             self._leave_active()
             self.lifecycle.to(State.INACTIVE, "deactivate")
         elif c == "reset":
-            if st not in (State.FAULT, State.INACTIVE):
-                self._refuse(c, f"reset needs fault or inactive, not {st.value}")
-                return
             self._begin_configuring("reset")
         elif c == "controller":
-            if st is State.ACTIVE:
-                self._refuse(c, "deactivate before selecting a controller")
-                return
             assert cmd.controller is not None
             params = self.cfg.controller.model_copy(update={"name": cmd.controller})
             self.controller = TaskSpaceController(params, self.period)
             self._event("info", f"controller {cmd.controller} selected", detail={"controller": cmd.controller})
 
+    @staticmethod
+    def _command_refusal(cmd: Command, st: State) -> str | None:
+        """Why a command cannot be carried out in this state (None: it can). estop always can."""
+        c = cmd.command
+        if c == "activate" and st is not State.INACTIVE:
+            return f"activate needs inactive, not {st.value}"
+        if c == "deactivate" and st is not State.ACTIVE:
+            return f"deactivate needs active, not {st.value}"
+        if c == "reset" and st not in (State.FAULT, State.INACTIVE):
+            return f"reset needs fault or inactive, not {st.value}"
+        if c == "controller" and st is State.ACTIVE:
+            return "deactivate before selecting a controller"
+        return None
+
     def _refuse(self, command: str, reason: str) -> None:
         self.counters.rejected += 1
-        self._event("rejected", f"command {command} refused", reason=reason, detail={"command": command})
+        self._event(
+            "rejected", f"command {command} refused", reason=reason, detail={"command": command, "seq": self._cmd_seq}
+        )
 
     def _setpoint(self, sp: Setpoint, now: float) -> None:
         self._setpoint_at = now

@@ -11,6 +11,7 @@ Pure: no Zenoh, no clock of its own (``now`` is passed in).
 from __future__ import annotations
 
 import itertools
+import json
 import math
 from dataclasses import dataclass, field
 
@@ -37,6 +38,7 @@ class Rejection:
     reason: str
     size: int
     rate_limited: bool = False
+    seq: int | None = None  # the sender's sequence number, when the payload still had one
 
 
 @dataclass
@@ -60,6 +62,16 @@ class TokenBucket:
             self.tokens -= 1.0
             return True
         return False
+
+
+def _seq_of(payload: bytes) -> int | None:
+    """Best effort: the ``seq`` of a payload that failed validation, so the sender learns why."""
+    try:
+        doc = json.loads(payload)
+    except (ValueError, UnicodeDecodeError):
+        return None
+    seq = doc.get("seq") if isinstance(doc, dict) else None
+    return seq if isinstance(seq, int) and not isinstance(seq, bool) else None
 
 
 def _first_errors(err: ValidationError, n: int = 3) -> str:
@@ -88,18 +100,19 @@ class Admission:
             b = self._buckets[key] = TokenBucket(self.cfg.rate_limit_hz, self.cfg.rate_burst)
         return b
 
-    def _reject(self, key: str, reason: str, size: int, rate_limited: bool = False) -> Rejection:
+    def _reject(self, key: str, reason: str, payload: bytes, rate_limited: bool = False) -> Rejection:
         self.rejected += 1
         if rate_limited:
             self.rate_limited += 1
-        return Rejection(key, reason, size, rate_limited)
+            return Rejection(key, reason, len(payload), rate_limited)
+        return Rejection(key, reason, len(payload), rate_limited, _seq_of(payload[: self.cfg.max_payload_bytes]))
 
     def _pre(self, key: str, payload: bytes, now: float, exempt: bool) -> Rejection | None:
         size = len(payload)
         if not exempt and not self._bucket(key).take(now):
-            return self._reject(key, f"rate limit of {self.cfg.rate_limit_hz:g}/s exceeded", size, rate_limited=True)
+            return self._reject(key, f"rate limit of {self.cfg.rate_limit_hz:g}/s exceeded", payload, rate_limited=True)
         if size > self.cfg.max_payload_bytes:
-            return self._reject(key, f"payload of {size} bytes exceeds {self.cfg.max_payload_bytes}", size)
+            return self._reject(key, f"payload of {size} bytes exceeds {self.cfg.max_payload_bytes}", payload[:0])
         return None
 
     def command(self, key: str, payload: bytes, now: float) -> Command | Rejection:
@@ -111,9 +124,9 @@ class Admission:
         try:
             cmd = Command.model_validate_json(payload)
         except ValidationError as err:
-            return self._reject(key, f"invalid command: {_first_errors(err)}", len(payload))
+            return self._reject(key, f"invalid command: {_first_errors(err)}", payload)
         if (cmd.command == "controller") != (cmd.controller is not None):
-            return self._reject(key, "'controller' is given with, and only with, command = controller", len(payload))
+            return self._reject(key, "'controller' is given with, and only with, command = controller", payload)
         self.accepted += 1
         return cmd
 
@@ -125,10 +138,10 @@ class Admission:
         try:
             sp = Setpoint.model_validate_json(payload)
         except ValidationError as err:
-            return self._reject(key, f"invalid setpoint: {_first_errors(err)}", len(payload))
+            return self._reject(key, f"invalid setpoint: {_first_errors(err)}", payload)
         problem = self.check_limits(sp)
         if problem is not None:
-            return self._reject(key, problem, len(payload))
+            return self._reject(key, problem, payload)
         self.accepted += 1
         return sp
 

@@ -1,0 +1,84 @@
+"""The manager's small pieces: lifecycle rules, telemetry encoding, sd_notify, the watchdog rule."""
+
+from __future__ import annotations
+
+import json
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from youbot_hil.manager.lifecycle import Lifecycle, State, TransitionError
+from youbot_hil.manager.sdnotify import SdNotifier
+from youbot_hil.manager.timing import LoopStats
+from youbot_hil.messages import EstimatorTelemetry, StateTelemetry
+from youbot_hil.telemetry import estimator_json, state_json
+
+
+def test_lifecycle_allows_only_the_documented_transitions() -> None:
+    heard: list[tuple[str, str, str]] = []
+    lc = Lifecycle(lambda a, b, r: heard.append((a.value, b.value, r)))
+    with pytest.raises(TransitionError):
+        lc.to(State.ACTIVE, "skip configuring")
+    lc.to(State.CONFIGURING, "start")
+    lc.to(State.INACTIVE, "configured")
+    lc.to(State.ACTIVE, "activate")
+    with pytest.raises(TransitionError):
+        lc.to(State.CONFIGURING, "reset while active")
+    lc.to(State.FAULT, "EMCY")
+    assert lc.faults == ["EMCY"]
+    with pytest.raises(TransitionError):
+        lc.to(State.ACTIVE, "activate in fault")
+    lc.to(State.CONFIGURING, "reset")
+    assert lc.faults == []
+    assert heard[-1] == ("fault", "configuring", "reset")
+    assert len(heard) == lc.transitions == 5
+
+
+def test_telemetry_payloads_validate_against_their_models() -> None:
+    v3, v8 = np.array([0.1, -0.2, 0.55]), np.arange(8, dtype=float) / 10
+    payload = state_json(3, 1.5, 1e9, "active", "tracking", "stkf", 0.2, v3, v3, v3, v3, v3, v8, v8)
+    StateTelemetry.model_validate_json(payload)
+    J = np.arange(24, dtype=float).reshape(3, 8)
+    est = estimator_json(3, 1.5, 1e9, "stkf", J, 1.2, 0.5, v3, (0.1, 0.9), False)
+    assert EstimatorTelemetry.model_validate_json(est).J[2][7] == 23.0
+    nan = estimator_json(3, 1.5, 1e9, "broyden", J, 1.0, 0.0, v3, (float("nan"), float("nan")), True)
+    assert EstimatorTelemetry.model_validate_json(nan).hk_eig == (None, None)
+    with pytest.raises(ValueError):  # a non-finite state is never put on the wire
+        state_json(3, 1.5, 1e9, "active", "tracking", "stkf", 0.2, v3 * np.nan, v3, v3, v3, v3, v8, v8)
+
+
+def test_sdnotify_sends_to_the_socket_and_reads_the_watchdog_interval(tmp_path: Path) -> None:
+    path = tmp_path / "n.sock"
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(str(path))
+    try:
+        n = SdNotifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"})
+        assert n.watchdog_interval_s == 0.2
+        n.ready("inactive")
+        n.watchdog()
+        n.stopping()
+        assert srv.recv(100) == b"READY=1\nSTATUS=inactive"
+        assert srv.recv(100) == b"WATCHDOG=1"
+        assert srv.recv(100) == b"STOPPING=1\nSTATUS=stopping"
+        n.close()
+    finally:
+        srv.close()
+    quiet = SdNotifier({})
+    assert not quiet.enabled and quiet.watchdog_interval_s is None
+    quiet.ready("x")  # no socket: a no-op
+    other = SdNotifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000", "WATCHDOG_PID": "1"})
+    assert other.watchdog_interval_s is None  # the watchdog is someone else's
+
+
+def test_loop_stats_percentiles_over_the_window() -> None:
+    s = LoopStats(100)
+    for i in range(250):
+        s.add(float(i % 100), 10.0, 500.0)
+    m = s.summary()
+    assert m.samples == 100
+    assert m.jitter_max_us == 99.0
+    assert 48.0 <= m.jitter_p50_us <= 51.0
+    assert m.compute_p99_us == 10.0 and m.latency_p50_us == 500.0
+    assert json.dumps(m.__dict__)

@@ -1,0 +1,1 @@
+"""Remote tools: what an operator station uses to talk to daemons over Zenoh."""
