@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from tests.stack import Stack
-
-# python-can's socketcand client warns whenever a frame spans two of its reads: noise
-logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
 
 
 @pytest.fixture

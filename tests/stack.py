@@ -10,11 +10,6 @@ its pid at the end. Supervision limits are sized for VMs that stall for tens of 
 from __future__ import annotations
 
 import json
-import os
-import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -26,89 +21,13 @@ import can
 import zenoh
 
 from youbot_hil.hardware.bus import open_bus
+from youbot_hil.topology import BIN as _BIN
+from youbot_hil.topology import Proc, Topology, wait_until
 from youbot_hil.transport.keys import Keys
 
-REPO = Path(__file__).resolve().parent.parent
-BIN = Path(sys.executable).parent
+__all__ = ["BIN", "Frame", "Proc", "Stack", "wait_until"]
 
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 nobody listens on (bound and released)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_until(pred: Callable[[], Any], timeout: float, what: str, step: float = 0.02) -> Any:
-    """Poll pred until truthy; AssertionError naming what did not happen."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(step)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-
-
-def toml(doc: dict[str, Any]) -> str:
-    """A minimal TOML writer for the flat two-level configs the tests need."""
-
-    def val(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        return repr(v)
-
-    lines = [f"{k} = {val(v)}" for k, v in doc.items() if not isinstance(v, dict)]
-    for k, v in doc.items():
-        if isinstance(v, dict):
-            lines.append(f"[{k}]")
-            lines += [f"{kk} = {val(vv)}" for kk, vv in v.items()]
-    return "\n".join(lines) + "\n"
-
-
-def merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
-    """a updated by b, one level deep per section."""
-    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in a.items()}
-    for k, v in b.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k].update(v)
-        else:
-            out[k] = v
-    return out
-
-
-@dataclass
-class Proc:
-    """A process this test started."""
-
-    name: str
-    popen: subprocess.Popen[bytes]
-    log: Path
-
-    def alive(self) -> bool:
-        return self.popen.poll() is None
-
-    def signal(self, sig: int) -> None:
-        if self.alive():
-            os.kill(self.popen.pid, sig)
-
-    def stop(self, timeout: float = 5.0) -> int | None:
-        """SIGTERM, then SIGKILL if it does not exit; the exit code."""
-        if self.alive():
-            self.signal(signal.SIGTERM)
-            try:
-                self.popen.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait(5)
-        return self.popen.returncode
-
-    def text(self) -> str:
-        return self.log.read_text(errors="replace") if self.log.exists() else ""
+BIN = _BIN
 
 
 @dataclass
@@ -148,88 +67,49 @@ class BusObserver:
         self.bus.shutdown()
 
 
+#: supervision limits for VMs that stall for tens of ms (>= 300 ms), real-time off (2 shared cores)
+TEST_DAEMON = {
+    "loop": {"sched_fifo": False, "mlockall": False},
+    "canopen": {"node_heartbeat_timeout_ms": 400, "drive_master_timeout_ms": 400},
+    "supervision": {"pose_hold_s": 0.05, "pose_fault_s": 0.5},
+}
+
+
 @dataclass
 class Stack:
-    """Emulator + daemon + a Zenoh session + a bus observer."""
+    """A Topology plus what tests need: a Zenoh peer, a bus observer, event and telemetry waits."""
 
     tmp: Path
     robot: str = "r1"
-    bus: str | None = None  # None: the socketcand hub on a free port
+    bus: str | None = None
     daemon_cfg: dict[str, Any] = field(default_factory=dict)
     sim_cfg: dict[str, Any] = field(default_factory=dict)
-    procs: list[Proc] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        from youbot_hil.topology import merge
+
+        self.topo = Topology(self.tmp, self.robot, self.bus, merge(TEST_DAEMON, self.daemon_cfg), self.sim_cfg)
+        self.bus = self.topo.bus
         self.keys = Keys(self.robot)
-        self.bus = self.bus or f"socketcand://127.0.0.1:{free_port()}"
-        self.z_daemon = f"tcp/127.0.0.1:{free_port()}"
-        self.z_sim = f"tcp/127.0.0.1:{free_port()}"
-        self.daemon: Proc | None = None
-        self.sim: Proc | None = None
+        self.z_daemon, self.z_sim = self.topo.z_daemon, self.topo.z_sim
         self.session: zenoh.Session | None = None
         self.observer: BusObserver | None = None
         self._subs: dict[str, Any] = {}
         self.received: dict[str, list[dict[str, Any]]] = {}
 
-    # ------------------------------------------------------------------ configs
+    @property
+    def daemon(self) -> Proc | None:
+        return self.topo.daemon
 
-    def daemon_config(self) -> Path:
-        base = {
-            "robot": self.robot,
-            "loop": {"sched_fifo": False, "mlockall": False},
-            "can": {"bus": self.bus},
-            "canopen": {"node_heartbeat_timeout_ms": 400, "drive_master_timeout_ms": 400},
-            "supervision": {"pose_hold_s": 0.05, "pose_fault_s": 0.5},
-            "zenoh": {"listen": [self.z_daemon], "connect": [self.z_sim]},
-            "logging": {"format": "json", "level": "info"},
-        }
-        p = self.tmp / f"daemon-{len(self.procs)}.toml"
-        p.write_text(toml(merge(base, self.daemon_cfg)))
-        return p
-
-    def sim_config(self) -> Path:
-        base = {
-            "robot": self.robot,
-            "can": {"bus": self.bus},
-            "zenoh": {"listen": [self.z_sim]},
-            "logging": {"format": "json"},
-        }
-        p = self.tmp / f"sim-{len(self.procs)}.toml"
-        p.write_text(toml(merge(base, self.sim_cfg)))
-        return p
-
-    # ------------------------------------------------------------------ processes
-
-    def _spawn(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> Proc:
-        log = self.tmp / f"{name}-{len(self.procs)}.log"
-        fh = log.open("wb")
-        e = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-        popen = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=e, cwd=REPO)
-        fh.close()
-        proc = Proc(name, popen, log)
-        self.procs.append(proc)
-        return proc
+    @property
+    def sim(self) -> Proc | None:
+        return self.topo.sim
 
     def start_sim(self) -> Proc:
-        self.sim = self._spawn("sim", [str(BIN / "firmware-sim"), "--config", str(self.sim_config())])
-        if self.bus and self.bus.startswith("socketcand://"):
-            host, port = self.bus.removeprefix("socketcand://").rsplit(":", 1)
-
-            def listening() -> bool:
-                try:
-                    with socket.create_connection((host, int(port)), timeout=0.2):
-                        return True
-                except OSError:
-                    return False
-
-            wait_until(listening, 20, f"the emulator's hub on {self.bus}\n{self.sim.text()}")
-        return self.sim
+        return self.topo.start_sim()
 
     def start_daemon(self, env: dict[str, str] | None = None) -> Proc:
-        self.daemon = self._spawn(
-            "daemon", [str(BIN / "youbot-hil"), "run", "--config", str(self.daemon_config())], env
-        )
-        return self.daemon
+        return self.topo.start_daemon(env)
 
     def up(self, observe: bool = True) -> Stack:
         """Start everything and wait for the daemon to be inactive."""
@@ -258,8 +138,7 @@ class Stack:
     def close(self) -> None:
         if self.observer is not None:
             self.observer.close()
-        for p in reversed(self.procs):
-            p.stop()
+        self.topo.stop_all()
         if self.session is not None:
             for s in self._subs.values():
                 s.undeclare()
@@ -294,7 +173,7 @@ class Stack:
         daemon_log = self.daemon.text if self.daemon else (lambda: "")
         try:
             return wait_until(reached, timeout, f"lifecycle {state}")  # type: ignore[no-any-return]
-        except AssertionError as err:
+        except TimeoutError as err:
             raise AssertionError(f"{err}\n--- daemon log ---\n{daemon_log()[-4000:]}") from None
 
     def event_seq(self) -> int:

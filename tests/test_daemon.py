@@ -20,6 +20,7 @@ import pytest
 
 from firmware_sim.offline import OfflineSpec, run_offline
 from tests.stack import Frame, Stack, wait_until
+from youbot_hil.config import DaemonConfig
 from youbot_hil.control.controller import ControllerParams
 from youbot_hil.control.trajectory import Circle
 from youbot_hil.hardware.cia402 import CMD_QUICK_STOP
@@ -27,6 +28,7 @@ from youbot_hil.hardware.youbot import ARM_NODE_IDS, DRIVE_NODE_IDS
 
 PERIOD = 0.005
 STALL_MARGIN = 0.25  # s: one VM stall on top of a limit
+MISSING_LIMIT = (DaemonConfig().supervision.pdo_missing_cycles + 1) * PERIOD
 pytestmark = pytest.mark.slow
 
 
@@ -133,7 +135,7 @@ def _fault_then_recover(
 
 
 def test_dead_drive_is_noticed_by_its_missing_pdos(stack: Stack) -> None:
-    _fault_then_recover(stack, {"fault": "kill_node", "node": 5}, "PDOs of node 5 missing", 21 * PERIOD)
+    _fault_then_recover(stack, {"fault": "kill_node", "node": 5}, "PDOs of node 5 missing", MISSING_LIMIT)
 
 
 def test_heartbeat_loss_of_a_drive(stack_factory: type[Stack]) -> None:
@@ -147,7 +149,9 @@ def test_emcy_of_a_drive(stack: Stack) -> None:
 
 
 def test_pdos_of_a_node_missing(stack: Stack) -> None:
-    _fault_then_recover(stack, {"fault": "frame_loss", "node": 7, "value": 1.0}, "PDOs of node 7 missing", 21 * PERIOD)
+    _fault_then_recover(
+        stack, {"fault": "frame_loss", "node": 7, "value": 1.0}, "PDOs of node 7 missing", MISSING_LIMIT
+    )
 
 
 def test_stale_pose_holds_then_faults(stack: Stack) -> None:

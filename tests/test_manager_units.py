@@ -38,7 +38,7 @@ def test_lifecycle_allows_only_the_documented_transitions() -> None:
 
 def test_telemetry_payloads_validate_against_their_models() -> None:
     v3, v8 = np.array([0.1, -0.2, 0.55]), np.arange(8, dtype=float) / 10
-    payload = state_json(3, 1.5, 1e9, "active", "tracking", "stkf", 0.2, v3, v3, v3, v3, v3, v8, v8)
+    payload = state_json(3, 1.5, 1e9, "active", "tracking", "stkf", 7, 0.2, v3, v3, v3, v3, v3, v8, v8, 1.0, 2.0, 3.0)
     StateTelemetry.model_validate_json(payload)
     J = np.arange(24, dtype=float).reshape(3, 8)
     est = estimator_json(3, 1.5, 1e9, "stkf", J, 1.2, 0.5, v3, (0.1, 0.9), False)
@@ -46,7 +46,7 @@ def test_telemetry_payloads_validate_against_their_models() -> None:
     nan = estimator_json(3, 1.5, 1e9, "broyden", J, 1.0, 0.0, v3, (float("nan"), float("nan")), True)
     assert EstimatorTelemetry.model_validate_json(nan).hk_eig == (None, None)
     with pytest.raises(ValueError):  # a non-finite state is never put on the wire
-        state_json(3, 1.5, 1e9, "active", "tracking", "stkf", 0.2, v3 * np.nan, v3, v3, v3, v3, v8, v8)
+        state_json(3, 1.5, 1e9, "active", "tracking", "stkf", 7, 0.2, v3 * np.nan, v3, v3, v3, v3, v8, v8, 1, 2, 3)
 
 
 def test_sdnotify_sends_to_the_socket_and_reads_the_watchdog_interval(tmp_path: Path) -> None:

@@ -127,7 +127,12 @@ class DrivesConfig(Section):
 class SupervisionConfig(Section):
     """Limits of every supervision path; tests on noisy VMs need about 300 ms or more."""
 
-    pdo_missing_cycles: int = Field(20, ge=1, le=100_000, description="a node's TPDOs missing this many cycles: fault")
+    pdo_missing_cycles: int = Field(
+        60,
+        ge=1,
+        le=100_000,
+        description="a node's TPDOs missing this many cycles in a row: fault (60: 300 ms at 200 Hz)",
+    )
     pose_hold_s: float = Field(0.05, ge=0.0, description="stale pose: hold (zero velocity) after this long")
     pose_fault_s: float = Field(0.5, gt=0.0, description="stale pose: fault after this long")
     tx_error_cycles: int = Field(5, ge=1, le=100_000, description="consecutive cycles with send errors: fault")

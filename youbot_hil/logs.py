@@ -38,6 +38,3 @@ def configure(level: str = "info", fmt: Literal["auto", "json", "console"] = "au
         cache_logger_on_first_use=False,
     )
     logging.basicConfig(level=max(_LEVELS[level], logging.WARNING), stream=out)  # type: ignore[arg-type]
-    # python-can's socketcand client warns whenever a frame spans two of its 1024-byte reads,
-    # which on a busy stream is every few cycles: noise that costs the loop time.
-    logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)

@@ -100,11 +100,12 @@ class StateTelemetry(Wire):
     """``…/telemetry/state``, every cycle."""
 
     k: int
-    t: float = Field(description="daemon monotonic time (s)")
-    stamp: float = Field(description="wall-clock time (s) of the cycle's SYNC")
+    t: float = Field(description="daemon monotonic time (s) the cycle woke at")
+    stamp: float = Field(description="wall-clock time (s) of the cycle")
     lifecycle: Lifecycle
     phase: Phase
     controller: str
+    setpoint_seq: int = Field(description="seq of the setpoint behind the trajectory (0: none, holding)")
     traj_t: float = Field(description="time along the current trajectory (s)")
     chi: Vec3
     chi_d: Vec3
@@ -113,6 +114,9 @@ class StateTelemetry(Wire):
     G: Vec3
     omega: Vec8
     q: Vec8 = Field(description="odometry x, y, phi, then arm joints 1-5 (rad)")
+    late_us: float = Field(description="how late the cycle woke after its deadline")
+    compute_us: float = Field(description="feedback in to commands out")
+    latency_us: float = Field(description="SYNC to the cycle's last feedback frame (0: incomplete)")
 
 
 class EstimatorTelemetry(Wire):

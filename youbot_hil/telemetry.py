@@ -28,6 +28,7 @@ def state_json(
     lifecycle: str,
     phase: str,
     controller: str,
+    setpoint_seq: int,
     traj_t: float,
     chi: Array,
     chi_d: Array,
@@ -36,6 +37,9 @@ def state_json(
     G: Array,
     omega: Array,
     q: Array,
+    late_us: float,
+    compute_us: float,
+    latency_us: float,
 ) -> bytes:
     """StateTelemetry."""
     return _dumps(
@@ -46,6 +50,7 @@ def state_json(
             "lifecycle": lifecycle,
             "phase": phase,
             "controller": controller,
+            "setpoint_seq": setpoint_seq,
             "traj_t": traj_t,
             "chi": chi.tolist(),
             "chi_d": chi_d.tolist(),
@@ -54,6 +59,9 @@ def state_json(
             "G": G.tolist(),
             "omega": omega.tolist(),
             "q": q.tolist(),
+            "late_us": late_us,
+            "compute_us": compute_us,
+            "latency_us": latency_us,
         }
     ).encode()
 

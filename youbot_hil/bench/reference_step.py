@@ -82,7 +82,11 @@ class ReferenceStep:
         if self.p.smc.mode == "feedforward":
             nu = nu + chi_d_dot
         J = self.Jv.reshape(3, 8)
-        d2 = self.p.smc.damping**2
+        smc = self.p.smc
+        sigma_min = np.linalg.svd(J, compute_uv=False).min()
+        d2 = smc.damping**2
+        if sigma_min < smc.singular_threshold:  # variable damping near singularities
+            d2 += max(0.0, smc.damping_max**2 - d2) * (1.0 - (sigma_min / smc.singular_threshold) ** 2)
         omega: Array = J.T @ np.linalg.inv(J @ J.T + d2 * np.eye(3)) @ nu  # eq. 29
         worst = np.max(np.abs(omega) / self.omega_max)
         if worst > 1.0:

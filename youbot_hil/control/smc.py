@@ -6,8 +6,11 @@ omega (eq. 30): the drives do that, in cyclic synchronous velocity mode.
 
 Two modes: ``paper`` is eq. 28 as printed; ``feedforward`` adds the desired velocity
 chi_d_dot to nu (an extension, not in the paper), which removes the lag a pure feedback law
-has on a moving target. J^+ = J^T (J J^T + delta^2 I)^-1 stays bounded near singularities, and
-omega is scaled as a whole to respect per-joint limits, so its direction never changes.
+has on a moving target. J^+ = J^T (J J^T + delta^2 I)^-1 stays bounded near singularities; the
+damping grows as the smallest singular value of J_hat falls below a threshold (variable damping,
+Nakamura and Hanafusa), so that holding at a singular pose (the candle, the paper's home) does not
+turn small errors into large joint rates. omega is scaled as a whole to respect per-joint limits,
+so its direction never changes.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
-from youbot_hil.control.linalg import spd3_inverse
+from youbot_hil.control.linalg import spd3_inverse, sym3_eigvals
 
 Mode = Literal["paper", "feedforward"]
 
@@ -31,7 +34,11 @@ class SMCParams(BaseModel):
 
     mode: Mode = Field("paper", description="paper: eq. 28 as printed; feedforward: nu += chi_d_dot")
     epsilon: float = Field(0.005, gt=0.0, description="boundary layer of tanh(s / eps), eq. 28 (m)")
-    damping: float = Field(0.02, gt=0.0, description="delta of the damped pseudo-inverse")
+    damping: float = Field(0.02, gt=0.0, description="delta of the damped pseudo-inverse, away from singularities")
+    damping_max: float = Field(0.1, gt=0.0, description="delta at a singularity (smallest singular value 0)")
+    singular_threshold: float = Field(
+        0.1, ge=0.0, description="smallest singular value of J_hat below which the damping grows"
+    )
 
 
 class SlidingModeLaw:
@@ -40,7 +47,10 @@ class SlidingModeLaw:
     def __init__(self, params: SMCParams, omega_max: Array) -> None:
         self.params = params
         self._inv_eps = 1.0 / params.epsilon
-        self._d2 = params.damping * params.damping
+        self._d2_min = params.damping**2
+        self._d2_span = max(0.0, params.damping_max**2 - self._d2_min)
+        self._thr2 = params.singular_threshold**2
+        self.damping2 = self._d2_min
         self._inv_limit = 1.0 / np.asarray(omega_max, dtype=float)
         if self._inv_limit.shape != (N_JOINT,) or not np.all(np.isfinite(self._inv_limit)):
             raise ValueError("omega_max must be 8 positive limits")
@@ -76,9 +86,14 @@ class SlidingModeLaw:
         self.de[:] = de
         self.s[:] = s
         self.nu[:] = nu
-        np.matmul(J, J.T, out=self._A)
+        A = np.matmul(J, J.T, out=self._A)
+        sigma2_min = sym3_eigvals(A)[0]  # smallest squared singular value of J_hat
+        d2 = self._d2_min
+        if sigma2_min < self._thr2:
+            d2 += self._d2_span * (1.0 - max(0.0, sigma2_min) / self._thr2)
+        self.damping2 = d2
         omega = self.omega
-        np.matmul(J.T, spd3_inverse(self._A, self._Ainv, shift=self._d2) @ self.nu, out=omega)  # eq. 29
+        np.matmul(J.T, spd3_inverse(A, self._Ainv, shift=d2) @ self.nu, out=omega)  # eq. 29, damped J^+
         worst = float(np.max(np.abs(omega) * self._inv_limit))
         if worst > 1.0 and math.isfinite(worst):
             self.scale = 1.0 / worst

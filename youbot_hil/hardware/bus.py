@@ -7,6 +7,7 @@ for tests). Everything else in the project sees a can.BusABC.
 
 from __future__ import annotations
 
+import logging
 import socket
 from dataclasses import dataclass
 from typing import Literal
@@ -51,6 +52,9 @@ def open_bus(spec: str | BusSpec, connect_timeout_s: float = 1.0) -> can.BusABC:
     if s.kind == "socketcan":
         return can.Bus(interface="socketcan", channel=s.channel, receive_own_messages=False)
     if s.kind == "socketcand":
+        # python-can's client warns whenever a frame spans two of its 1024-byte reads, which on
+        # a busy stream is every few cycles: noise that also costs time
+        logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
         # python-can's client retries a refused connection for 10 s; one probe fails fast instead
         with socket.create_connection((s.host, s.port), timeout=connect_timeout_s):
             pass

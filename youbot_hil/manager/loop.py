@@ -1,8 +1,9 @@
 """The fixed-rate loop: one thread that owns the bus, the lifecycle and the controller.
 
-Every period, on an absolute CLOCK_MONOTONIC deadline: inbound commands and setpoints (so
-an estop acts in this very cycle), SYNC, feedback until every expected frame is in or the
-feedback deadline passes, supervision, the control law, one RPDO per drive, the master's
+Every period, on an absolute CLOCK_MONOTONIC deadline: SYNC, feedback until every expected
+frame is in or the feedback deadline passes, inbound commands and setpoints (polled this late
+so that an estop or a setpoint acts in this cycle's commands), supervision, the control law,
+one RPDO per drive, the master's
 heartbeat when due, telemetry handed to Zenoh (non-blocking puts), status queries, and the
 systemd watchdog while healthy. Between cycles it serves the bus (heartbeats, EMCY, SDO for
 the bring-up, which runs in a worker thread). Overruns are counted and whole periods are
@@ -24,7 +25,7 @@ import structlog
 from youbot_hil import __version__
 from youbot_hil.config import DaemonConfig
 from youbot_hil.control.controller import Phase, TaskSpaceController
-from youbot_hil.control.trajectory import Hold, Trajectory
+from youbot_hil.control.trajectory import Hold, Sequenced, Trajectory
 from youbot_hil.hardware.base_kinematics import Odometry
 from youbot_hil.hardware.canopen_ids import NmtCommand
 from youbot_hil.hardware.canopen_master import BringUpError, NodeIdentity
@@ -160,6 +161,7 @@ class ControlLoop:
         self._pending: Setpoint | None = None
         self._setpoint_at = 0.0
         self.traj: Trajectory | None = None
+        self._traj_seq = 0
         self.traj_t0 = 0.0
         self.traj_t = 0.0
         self.phase = "idle"
@@ -194,14 +196,14 @@ class ControlLoop:
         while not self._stop.is_set():
             self._wait(deadline)
             wake = time.monotonic()
-            late = wake - deadline
+            late = wake - deadline  # reported as is: a stall shows in the jitter, as in the floor's
             if late >= period:  # whole periods missed: skip them, never burst
                 missed = int(late // period)
                 self.stats.skipped += missed
                 deadline += missed * period
                 self.controller.mark_gap()
                 self._gap = True
-            self._cycle(deadline, wake)
+            self._cycle(deadline, wake, late)
             deadline += period
             if time.monotonic() > deadline:
                 self.stats.overruns += 1
@@ -232,12 +234,11 @@ class ControlLoop:
 
     # ================================================================= one cycle
 
-    def _cycle(self, deadline: float, wake: float) -> None:
+    def _cycle(self, deadline: float, wake: float, late: float) -> None:
         self.k += 1
         self.counters.cycles += 1
         self.last_wake = wake
         self._cycle_tx_error = False
-        self._inbound(wake)
         if self.lifecycle.state is State.CONFIGURING:
             self._check_bringup(wake)
         st = self.lifecycle.state
@@ -254,24 +255,30 @@ class ControlLoop:
                 complete = False
                 self._bus_fault(f, wake)
             now = t_feedback = time.monotonic()
-            verdict = Verdict()
-            if self.lifecycle.state in (State.INACTIVE, State.ACTIVE):
-                verdict = self.supervisor.check(drv, now)
-                if verdict.fault is not None:
-                    self._fault(verdict.fault)
-            self._odometry(complete)
-            cw, target = self._commands(verdict, complete, now)
-            if self._bus_ok:
-                try:
-                    drv.command(cw, target)
-                except BusError as f:
-                    self._bus_fault(f, now)
+            # commands and setpoints as late as possible, yet before this cycle's RPDOs: an estop
+            # or a new setpoint acts in the very next commands that leave
+            self._inbound(now)
+            if self.lifecycle.state in SYNC_STATES and self._bus_ok:
+                verdict = Verdict()
+                if self.lifecycle.state in (State.INACTIVE, State.ACTIVE):
+                    verdict = self.supervisor.check(drv, now)
+                    if verdict.fault is not None:
+                        self._fault(verdict.fault)
+                self._odometry(complete)
+                cw, target = self._commands(verdict, complete, now)
+                if self._bus_ok:
+                    try:
+                        drv.command(cw, target)
+                    except BusError as f:
+                        self._bus_fault(f, now)
             compute_us = (time.monotonic() - t_feedback) * 1e6  # feedback in -> commands out
+        else:
+            self._inbound(wake)
         now = time.monotonic()
         self._heartbeat(now)
         self._tx_health()
-        self.stats.add((wake - deadline) * 1e6, compute_us, latency_us)
-        self._telemetry(now)
+        self.stats.add(late * 1e6, compute_us, latency_us)
+        self._telemetry(wake)
         self.counters.status_queries += self.out.answer_status(self._status_json)
         self._watchdog(wake, deadline, now)
 
@@ -372,12 +379,33 @@ class ControlLoop:
     def _setpoint(self, sp: Setpoint, now: float) -> None:
         self._setpoint_at = now
         if self.lifecycle.state is State.ACTIVE and self.controller.phase is Phase.TRACKING:
-            self.traj = self.admission.trajectory(sp, self.driver.chi.copy())
-            self.traj_t0 = now
-            self._pending = None
+            self._start_trajectory(sp, now)
         else:
             self._pending = sp
-        self._event("info", f"setpoint {sp.target.kind} accepted", detail={"seq": sp.seq, "kind": sp.target.kind})
+            self._event(
+                "info",
+                f"setpoint {sp.target.kind} accepted (starts when tracking)",
+                detail={"seq": sp.seq, "kind": sp.target.kind},
+            )
+
+    def _start_trajectory(self, sp: Setpoint | None, now: float) -> None:
+        """Follow sp (None: hold here) from now; the event says how the trajectory is laid out."""
+        self.traj = self.admission.trajectory(sp, self.driver.chi.copy()) if sp else Hold(self.driver.chi)
+        self.traj_t0 = now
+        self._traj_seq = sp.seq if sp else 0
+        self._pending = None
+        if sp is not None:
+            approach = self.traj.first.duration if isinstance(self.traj, Sequenced) else 0.0
+            self._event(
+                "info",
+                f"setpoint {sp.target.kind} accepted",
+                detail={
+                    "seq": sp.seq,
+                    "kind": sp.target.kind,
+                    "approach_s": approach,
+                    "duration_s": self.traj.duration,
+                },
+            )
 
     # ----------------------------------------------------------------- lifecycle actions
 
@@ -433,6 +461,7 @@ class ControlLoop:
     def _leave_active(self) -> None:
         self.controller.stop()
         self.traj = None
+        self._traj_seq = 0
         self._pending = None
         self.phase = "idle"
         self._omega[...] = 0.0
@@ -523,9 +552,7 @@ class ControlLoop:
         omega_meas = self.js.omega_from_deltas(drv.delta, self.period)
         if ctrl.phase is Phase.TRACKING:
             if self.traj is None:
-                self.traj = self.admission.trajectory(self._pending, drv.chi.copy()) if self._pending else Hold(drv.chi)
-                self._pending = None
-                self.traj_t0 = now
+                self._start_trajectory(self._pending, now)
             timeout = self.cfg.setpoints.stream_timeout_s
             if (
                 timeout is not None
@@ -534,8 +561,10 @@ class ControlLoop:
                 and not isinstance(self.traj, Hold)
             ):
                 self.traj = Hold(self._chi_d.copy())
+                self._traj_seq = 0
                 self._event("warning", "setpoint stream stopped: holding", reason="setpoint timeout")
             self.traj_t = now - self.traj_t0
+            assert self.traj is not None
             self.traj.sample(self.traj_t, self._chi_d, self._chi_d_dot)
             self.phase = "tracking"
         else:
@@ -583,6 +612,7 @@ class ControlLoop:
         stamp = time.time()
         ctrl = self.controller
         if k % tel.state_decimation == 0:
+            stats = self.stats
             self.out.state(
                 state_json(
                     k,
@@ -591,6 +621,7 @@ class ControlLoop:
                     st.value,
                     self.phase,
                     ctrl.name,
+                    self._traj_seq,
                     self.traj_t,
                     self.driver.chi,
                     self._chi_d,
@@ -599,6 +630,9 @@ class ControlLoop:
                     ctrl.gains.G,
                     self._omega,
                     self._q,
+                    stats.last_jitter_us,
+                    stats.last_compute_us,
+                    stats.last_latency_us,
                 )
             )
         if k % tel.estimator_decimation == 0:

@@ -1,0 +1,73 @@
+"""The timing floor: a minimal process that only sleeps to absolute deadlines.
+
+Run beside the daemon in the same benchmark, it shows what the platform itself does to a
+periodic process (these VMs stall tens of ms every second or two): the daemon's jitter is
+quoted as a ratio against it. Same clock, same absolute sleep (manager.clock.sleep_until),
+same skip-whole-periods rule as the loop.
+
+    python -m youbot_hil.bench.floor --rate 200 --seconds 60 --out floor.json [--fifo]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from youbot_hil.manager.clock import sleep_until
+
+
+def run(rate: float, seconds: float, fifo: bool) -> dict[str, float | int | str]:
+    """Sleep to rate Hz deadlines for seconds; lateness statistics in microseconds."""
+    policy = "SCHED_OTHER"
+    if fifo:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+            policy = "SCHED_FIFO"
+        except PermissionError:
+            policy = "SCHED_OTHER (SCHED_FIFO not permitted)"
+    period = 1.0 / rate
+    n = int(seconds * rate)
+    late = np.zeros(n)
+    overruns = skipped = 0
+    deadline = time.monotonic() + period
+    for i in range(n):
+        sleep_until(deadline)
+        lateness = time.monotonic() - deadline
+        late[i] = lateness * 1e6
+        if lateness >= period:
+            missed = int(lateness // period)
+            skipped += missed
+            overruns += 1
+            deadline += missed * period
+        deadline += period
+    p = np.percentile(late, [50, 99, 99.9])
+    return {
+        "jitter_p50_us": float(p[0]),
+        "jitter_p99_us": float(p[1]),
+        "jitter_p999_us": float(p[2]),
+        "jitter_max_us": float(late.max()),
+        "overruns": overruns,
+        "skipped_periods": skipped,
+        "cycles": n,
+        "policy": policy,
+    }
+
+
+def main() -> None:
+    """Command-line entry (the loop benchmark starts it as a process)."""
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--rate", type=float, default=200.0)
+    p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--fifo", action="store_true")
+    p.add_argument("--out", type=Path, required=True)
+    a = p.parse_args()
+    a.out.write_text(json.dumps(run(a.rate, a.seconds, a.fifo)))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,178 @@
+"""``youbot-hil bench loop``: the whole stack's loop timing, as a ratio against the platform floor.
+
+Emulator, daemon and (optionally) recorder run as separate processes, and beside them, in the
+same run, the floor process (bench.floor) sleeps to the same absolute deadlines. The daemon
+runs the paper's circle; every cycle's lateness, compute time and feedback latency come from
+its state telemetry. Reported: jitter percentiles of both, their ratios, overruns, lost PDOs,
+feedback latency, CPU and memory (start and end) per process, and the transport.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from youbot_hil.bench import procstat
+from youbot_hil.tools.client import ToolClient
+from youbot_hil.topology import Topology, wait_until
+
+
+def _percentiles(x: np.ndarray) -> dict[str, float]:
+    if len(x) == 0:
+        return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}
+    p = np.percentile(x, [50, 99, 99.9])
+    return {"p50": float(p[0]), "p99": float(p[1]), "p999": float(p[2]), "max": float(x.max())}
+
+
+def run(
+    rate: float = 200.0,
+    seconds: float = 60.0,
+    fifo: bool = False,
+    recorder: bool = True,
+    bus: str | None = None,
+    workdir: Path | None = None,
+) -> dict[str, Any]:
+    """One run; the JSON fields of the report."""
+    tmp = Path(workdir or tempfile.mkdtemp(prefix="bench-loop-"))
+    daemon_cfg = {
+        "loop": {"rate_hz": rate, "sched_fifo": fifo, "mlockall": fifo},
+        "telemetry": {"timing_decimation": max(1, int(rate))},
+        "logging": {"level": "warning", "format": "json"},
+    }
+    topo = Topology(tmp, "bench", bus, daemon_cfg, {"logging": {"level": "warning", "format": "json"}})
+    out: dict[str, Any] = {
+        "benchmark": "loop",
+        "rate_hz": rate,
+        "seconds": seconds,
+        "sched_fifo": fifo,
+        "recorder": recorder,
+        "transport": topo.transport,
+    }
+    try:
+        topo.start_sim()
+        topo.start_daemon()
+        if recorder:
+            topo.start_recorder(tmp / "bench.mcap")
+        with ToolClient("bench", [topo.z_daemon], timeout_s=5.0) as tool:
+            wait_until(lambda: _lifecycle(tool) == "inactive", 60, "the daemon inactive")
+            states: list[dict[str, Any]] = []
+            timing: list[dict[str, Any]] = []
+            tool.command("activate")
+            tool.setpoint({"kind": "circle", "radius": 0.5, "height": 0.55, "laps": 1000, "duration": 20_000})
+            wait_until(lambda: _phase(tool) == "tracking", 60, "tracking")
+            procs = {p.name: p for p in topo.procs}
+            start = {n: procstat.sample(p.pid) for n, p in procs.items()}
+            rss_series: dict[str, list[tuple[float, float]]] = {n: [] for n in procs}
+            floor_out = tmp / "floor.json"
+            floor = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "youbot_hil.bench.floor",
+                    "--rate",
+                    str(rate),
+                    "--seconds",
+                    str(seconds),
+                    "--out",
+                    str(floor_out),
+                ]
+                + (["--fifo"] if fifo else [])
+            )
+            t0 = time.monotonic()
+            next_rss = t0
+            keys = [tool.keys.state, tool.keys.timing]
+            for key, msg in tool.stream(keys, seconds):
+                (states if key == tool.keys.state else timing).append(msg)
+                now = time.monotonic()
+                if now >= next_rss:
+                    next_rss = now + 1.0
+                    for n, p in procs.items():
+                        if (s := procstat.sample(p.pid)) is not None:
+                            rss_series[n].append((now - t0, s.rss_mb))
+            wall = time.monotonic() - t0
+            end = {n: procstat.sample(p.pid) for n, p in procs.items()}
+            floor.wait(seconds + 30)
+            fl = json.loads(floor_out.read_text())
+            status = tool.status()
+    finally:
+        topo.stop_all()
+    tracked = [s for s in states if s["lifecycle"] == "active"]
+    late = np.array([s["late_us"] for s in tracked])
+    j = _percentiles(late)
+    ks = [s["k"] for s in tracked]
+    received = len(ks)
+    expected = (max(ks) - min(ks) + 1) if ks else 0
+    last_timing = timing[-1] if timing else {}
+    out.update(
+        {
+            "period_jitter_p50_us": j["p50"],
+            "period_jitter_p99_us": j["p99"],
+            "period_jitter_p999_us": j["p999"],
+            "period_jitter_max_us": j["max"],
+            "floor_jitter_p50_us": fl["jitter_p50_us"],
+            "floor_jitter_p99_us": fl["jitter_p99_us"],
+            "floor_jitter_max_us": fl["jitter_max_us"],
+            "floor_policy": fl["policy"],
+            "jitter_ratio_p50": j["p50"] / max(fl["jitter_p50_us"], 1e-9),
+            "jitter_ratio_p99": j["p99"] / max(fl["jitter_p99_us"], 1e-9),
+            "overruns": int(status["counters"]["overruns"]),
+            "skipped_periods": int(status["counters"]["skipped_periods"]),
+            "floor_overruns": int(fl["overruns"]),
+            "floor_skipped_periods": int(fl["skipped_periods"]),
+            "lost_pdos": int(sum(last_timing.get("missed_frames", {}).values())),
+            "feedback_latency_p50_us": float(np.median([s["latency_us"] for s in tracked if s["latency_us"] > 0]))
+            if tracked
+            else 0.0,
+            "compute_p50_us": float(np.median([s["compute_us"] for s in tracked])) if tracked else 0.0,
+            "compute_p99_us": float(np.percentile([s["compute_us"] for s in tracked], 99)) if tracked else 0.0,
+            "telemetry_received": received,
+            "telemetry_expected": expected,
+            "telemetry_drop_pct": 100.0 * (1 - received / expected) if expected else 0.0,
+            "processes": {n: _process_report(start[n], end[n], wall, rss_series[n]) for n in start},
+            "workdir": str(tmp),
+        }
+    )
+    out["pass"] = bool(out["jitter_ratio_p50"] <= 1.5 and out["jitter_ratio_p99"] <= 1.5 and out["lost_pdos"] == 0)
+    return out
+
+
+def _process_report(
+    a: procstat.Sample | None, b: procstat.Sample | None, wall: float, rss: list[tuple[float, float]]
+) -> dict[str, float | None]:
+    return {
+        "cpu_pct": procstat.cpu_pct(a, b, wall) if a and b else None,
+        "rss_mb_start": a.rss_mb if a else None,
+        "rss_mb_end": b.rss_mb if b else None,
+        "rss_growth_pct": _growth(rss),
+    }
+
+
+def _growth(series: list[tuple[float, float]]) -> float | None:
+    """RSS growth between the first and the last 10 s of the run, percent."""
+    if len(series) < 4:
+        return None
+    t_end = series[-1][0]
+    first = [r for t, r in series if t <= 10.0]
+    last = [r for t, r in series if t >= t_end - 10.0]
+    return float(100.0 * (np.mean(last) - np.mean(first)) / np.mean(first))
+
+
+def _lifecycle(tool: ToolClient) -> str | None:
+    try:
+        return str(tool.status()["lifecycle"])
+    except Exception:
+        return None
+
+
+def _phase(tool: ToolClient) -> str | None:
+    try:
+        return str(tool.status()["phase"])
+    except Exception:
+        return None

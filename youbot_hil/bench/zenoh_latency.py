@@ -1,0 +1,145 @@
+"""``youbot-hil bench zenoh``: from a setpoint's put to the first RPDO that uses it, and telemetry loss.
+
+The daemon tracks while the benchmark puts pose setpoints with known sequence numbers. The
+first state message that names a setpoint's seq is the cycle that used it; that cycle's RPDOs
+are the first drive commands on the bus after the cycle woke (a bus observer timestamps every
+frame on the same monotonic clock). Telemetry loss: state messages received against the
+cycle counter's range.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import tempfile
+import threading
+import time
+from bisect import bisect_left
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import zenoh
+
+from youbot_hil.hardware.bus import open_bus
+from youbot_hil.tools.client import ToolClient
+from youbot_hil.topology import Topology, wait_until
+
+
+class _Rpdos:
+    """Monotonic times of the first RPDO (drive 1) after every SYNC."""
+
+    def __init__(self, spec: str) -> None:
+        self.bus = open_bus(spec)
+        self.times: list[float] = []
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                m = self.bus.recv(0.05)
+            except (can.CanError, OSError):
+                return
+            if m is not None and m.arbitration_id == 0x201:
+                self.times.append(time.monotonic())
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(2.0)
+        self.bus.shutdown()
+
+
+def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Path | None = None) -> dict[str, Any]:
+    """n setpoints, interval_s apart; the JSON fields of the report."""
+    tmp = Path(workdir or tempfile.mkdtemp(prefix="bench-zenoh-"))
+    quiet = {"logging": {"level": "warning", "format": "json"}}
+    topo = Topology(tmp, "bench", None, {"loop": {"rate_hz": rate, "sched_fifo": False}, **quiet}, quiet)
+    period = 1.0 / rate
+    lat: list[float] = []
+    out: dict[str, Any] = {"benchmark": "zenoh", "rate_hz": rate, "setpoints": n, "transport": topo.transport}
+    try:
+        topo.start_sim()
+        topo.start_daemon()
+        assert topo.bus is not None
+        rpdos = _Rpdos(topo.bus)
+        try:
+            with ToolClient("bench", [topo.z_daemon], timeout_s=5.0) as tool:
+                wait_until(lambda: _state(tool) == "inactive", 60, "the daemon inactive")
+                tool.command("activate")
+                wait_until(lambda: _phase(tool) == "tracking", 60, "tracking")
+                states = tool.session.declare_subscriber(tool.keys.state, zenoh.handlers.RingChannel(1_000_000))
+                pub = tool.session.declare_publisher(
+                    tool.keys.setpoint,
+                    priority=zenoh.Priority.INTERACTIVE_HIGH,
+                    express=True,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )
+                puts: dict[int, float] = {}
+                try:
+                    for i in range(n):
+                        seq = 1000 + i
+                        x = 0.19 + 0.01 * random.random()
+                        doc = {"seq": seq, "target": {"kind": "pose", "position": [x, 0.0, 0.64], "speed": 0.05}}
+                        payload = json.dumps(doc)
+                        time.sleep(interval_s * (0.5 + random.random()))  # random phase against the cycle
+                        puts[seq] = time.monotonic()
+                        pub.put(payload)
+                    time.sleep(0.5)
+                    msgs = []
+                    while (s := states.try_recv()) is not None:
+                        msgs.append(json.loads(s.payload.to_bytes()))
+                finally:
+                    pub.undeclare()
+                    states.undeclare()
+        finally:
+            rpdos.close()
+    finally:
+        topo.stop_all()
+    first_cycle: dict[int, float] = {}
+    for m in msgs:
+        first_cycle.setdefault(m["setpoint_seq"], m["t"])
+    rp = rpdos.times
+    for seq, t_put in puts.items():
+        t_cycle = first_cycle.get(seq)
+        if t_cycle is None:
+            continue
+        i = bisect_left(rp, t_cycle)
+        if i < len(rp):
+            lat.append((rp[i] - t_put) * 1e3)
+    ks = [m["k"] for m in msgs]
+    expected = max(ks) - min(ks) + 1 if ks else 0
+    a = np.asarray(lat)
+    p = np.percentile(a, [50, 95, 99]) if len(a) else [np.nan] * 3
+    out.update(
+        {
+            "setpoint_to_bus_p50_ms": float(p[0]),
+            "setpoint_to_bus_p95_ms": float(p[1]),
+            "setpoint_to_bus_p99_ms": float(p[2]),
+            "setpoint_to_bus_max_ms": float(a.max()) if len(a) else None,
+            "matched": len(lat),
+            "period_ms": period * 1e3,
+            "telemetry_drop_pct": 100.0 * (1 - len(ks) / expected) if expected else None,
+            "goal": {"p50_max_ms": period * 1e3 / 2 + 1.0, "p95_max_ms": period * 1e3 + 2.0, "drop_pct": 0.0},
+        }
+    )
+    out["pass"] = bool(
+        len(a) and p[0] <= period * 1e3 / 2 + 1.0 and p[1] <= period * 1e3 + 2.0 and out["telemetry_drop_pct"] == 0.0
+    )
+    return out
+
+
+def _state(tool: ToolClient) -> str | None:
+    try:
+        return str(tool.status()["lifecycle"])
+    except Exception:
+        return None
+
+
+def _phase(tool: ToolClient) -> str | None:
+    try:
+        return str(tool.status()["phase"])
+    except Exception:
+        return None
