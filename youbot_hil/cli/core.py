@@ -38,12 +38,25 @@ def _schema(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from youbot_hil.bench import step
+    result: dict[str, Any]
+    if args.what == "step":
+        from youbot_hil.bench import step
 
-    if args.what != "step":
-        print(f"bench {args.what}: not available in this build", file=sys.stderr)
-        return 2
-    result = step.run(steps=args.steps)
+        result = step.run(steps=args.steps)
+    elif args.what == "loop":
+        from youbot_hil.bench import loop
+
+        result = loop.run(
+            rate=args.rate, seconds=args.seconds, fifo=args.fifo, recorder=not args.no_recorder, bus=args.can
+        )
+    elif args.what == "zenoh":
+        from youbot_hil.bench import zenoh_latency
+
+        result = zenoh_latency.run(rate=args.rate, n=args.setpoints)
+    else:
+        from youbot_hil.bench import record
+
+        result = record.run(seconds=args.seconds)
     if args.json:
         print(json.dumps(result))
     else:
@@ -77,7 +90,13 @@ def register(sub: Any) -> None:
     sch.set_defaults(func=_schema)
 
     b = sub.add_parser("bench", help="benchmarks against a baseline measured in the same run")
-    b.add_argument("what", choices=["step"])
+    b.add_argument("what", choices=["step", "loop", "zenoh", "record"])
     b.add_argument("--json", action="store_true")
-    b.add_argument("--steps", type=int, default=20_000)
+    b.add_argument("--steps", type=int, default=20_000, help="step: controller steps")
+    b.add_argument("--rate", type=float, default=200.0, help="loop, zenoh: control rate (Hz)")
+    b.add_argument("--seconds", type=float, default=60.0, help="loop, record: duration")
+    b.add_argument("--fifo", action="store_true", help="loop: SCHED_FIFO for the daemon and the floor")
+    b.add_argument("--no-recorder", action="store_true", help="loop: without the recorder")
+    b.add_argument("--can", default=None, help="loop: bus (default: the emulator's socketcand hub)")
+    b.add_argument("--setpoints", type=int, default=200, help="zenoh: setpoints to time")
     b.set_defaults(func=_bench)

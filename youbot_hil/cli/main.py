@@ -16,7 +16,13 @@ from collections.abc import Callable, Sequence
 Handler = Callable[[argparse.Namespace], int]
 
 #: modules that register subcommands, in help order
-GROUPS = ("youbot_hil.cli.core",)
+GROUPS = (
+    "youbot_hil.cli.core",
+    "youbot_hil.cli.tools",
+    "youbot_hil.cli.recording",
+    "youbot_hil.cli.demo",
+    "youbot_hil.cli.ops",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,229 @@
+"""Recording subcommands: record, mcap recover, inspect, plot, replay and export.
+
+``record`` is the recorder process (youbot_hil.record.recorder); the others read MCAP files
+with youbot_hil.record.reader, whether the recorder finished them or was killed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+MB = 1024 * 1024
+
+
+def _record(args: argparse.Namespace) -> int:
+    from youbot_hil.config import ConfigError, load_daemon_config
+    from youbot_hil.record.recorder import RecordOptions, run
+
+    config_path = Path(args.config) if args.config else None
+    try:
+        cfg = load_daemon_config(config_path, args.robot)
+    except ConfigError as err:
+        print(err, file=sys.stderr)
+        return 2
+    if args.chunk_s <= 0 or args.split_mb < 0 or args.split_s < 0:
+        print("youbot-hil record: --chunk-s must be > 0, --split-mb and --split-s >= 0", file=sys.stderr)
+        return 2
+    opts = RecordOptions(
+        robot=cfg.robot,
+        connect=args.connect or list(cfg.zenoh.listen),
+        can=None if args.no_can else (args.can or cfg.can.bus),
+        output=Path(args.output),
+        split_bytes=int(args.split_mb * MB),
+        split_s=args.split_s,
+        chunk_s=args.chunk_s,
+        overwrite=args.overwrite,
+        config=cfg,
+        config_path=config_path,
+    )
+    return run(opts)
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from youbot_hil.record.reader import RecordingFormatError
+    from youbot_hil.record.recover import recover
+
+    try:
+        report = recover(Path(args.input), Path(args.output))
+    except (OSError, ValueError, RecordingFormatError) as err:
+        print(f"youbot-hil mcap recover: {err}", file=sys.stderr)
+        return 1
+    state = "was complete" if report.complete else f"was cut short: {report.truncated or 'no summary'}"
+    print(f"{report.output}: {report.messages} messages on {report.channels} channels (the input {state})")
+    return 0
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from youbot_hil.record.inspect import inspect, summary_rows
+    from youbot_hil.record.reader import RecordingFormatError
+
+    try:
+        report = inspect(Path(args.file), args.gap_factor)
+    except (OSError, RecordingFormatError) as err:
+        print(f"youbot-hil inspect: {err}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    from youbot_hil.cli.report import print_rows, print_table
+
+    head: dict[str, Any] = {
+        k: report[k] for k in ("file", "complete", "truncated", "start", "end", "duration_s", "messages")
+    }
+    head["can frames"] = report["can"]["frames"]
+    head["invalid payloads"] = sum(report["invalid"].values())
+    for name in ("versions", "recording", "recorder_stats"):
+        if name in report["metadata"]:
+            head[name] = {k: v for k, v in report["metadata"][name].items() if k != "by_topic"}
+    print_table(f"recording {args.file}", head)
+    columns = ["topic", "schema", "count", "rate_hz", "gaps", "max_gap_s", "drops"]
+    print_rows(f"channels (gaps: intervals > {args.gap_factor:g} x the median)", summary_rows(report), columns)
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from youbot_hil.fig4 import plot_fig4
+    from youbot_hil.record.history import recorded_run
+    from youbot_hil.record.reader import RecordingFormatError
+
+    try:
+        run = recorded_run(Path(args.file), args.segment)
+    except (OSError, ValueError, IndexError, RecordingFormatError) as err:
+        print(f"youbot-hil plot: {err}", file=sys.stderr)
+        return 1
+    title = f"{Path(args.file).name}: tracking segment {run.segment + 1} of {run.segments}"
+    plot_fig4(run.history, Path(args.output), title=title)
+    m = run.metrics
+    summary = {
+        "figure": args.output,
+        "segment": f"{run.segment + 1} of {run.segments}",
+        "samples": m.samples,
+        "duration_s": float(run.history.t[-1] - run.history.t[0]),
+        "rms_error_mm": m.rms_error_mm,
+        "max_error_mm": m.max_error_mm,
+        "jacobian_rel_error": m.jacobian_rel_error,
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        from youbot_hil.cli.report import print_table
+
+        print_table("recorded run (metrics over the whole segment)", summary)
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    import can
+
+    from youbot_hil.hardware.bus import open_bus
+    from youbot_hil.record.reader import RecordingFormatError
+    from youbot_hil.record.recorder import connect_config
+    from youbot_hil.record.replay import replay
+    from youbot_hil.transport.session import SessionError, open_session
+
+    if not args.zenoh_connect and not args.can:
+        print("youbot-hil replay: nowhere to replay to: give --zenoh-connect and/or --can", file=sys.stderr)
+        return 2
+    session = bus = None
+    try:
+        if args.zenoh_connect:
+            session = open_session(connect_config(args.zenoh_connect), listen=False)
+        if args.can:
+            bus = open_bus(args.can)
+        report = replay(
+            Path(args.file),
+            session=session,
+            bus=bus,
+            rate=args.rate,
+            robot=args.robot,
+            include_inbound=args.include_commands,
+        )
+    except (SessionError, can.CanError, OSError, ValueError, RecordingFormatError) as err:
+        print(f"youbot-hil replay: {err}", file=sys.stderr)
+        return 1
+    finally:
+        if bus is not None:
+            bus.shutdown()
+        if session is not None:
+            session.close()
+    print(f"replayed {report.zenoh} Zenoh messages and {report.can} CAN frames ({report.skipped} left out)")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from youbot_hil.record.export import export_candump
+    from youbot_hil.record.reader import RecordingFormatError
+
+    try:
+        n = export_candump(Path(args.file), Path(args.candump), args.interface)
+    except (OSError, RecordingFormatError) as err:
+        print(f"youbot-hil export: {err}", file=sys.stderr)
+        return 1
+    print(f"{args.candump}: {n} frames")
+    return 0
+
+
+def register(sub: Any) -> None:
+    """Add this module's subcommands to the top-level subparsers."""
+    r = sub.add_parser("record", help="record Zenoh and CAN into MCAP (a process of its own)")
+    r.add_argument("--config", default=None, help="the daemon's TOML config: robot, Zenoh endpoints, CAN bus")
+    r.add_argument("--robot", default=None, help="robot name (overrides the config)")
+    r.add_argument(
+        "--connect",
+        nargs="+",
+        action="extend",
+        metavar="ENDPOINT",
+        help="Zenoh endpoints to connect to (default: the config's listen endpoints); add the emulator's for sim/**",
+    )
+    r.add_argument("--can", default=None, help="CAN bus to listen on (default: the config's)")
+    r.add_argument("--no-can", action="store_true", help="record Zenoh only")
+    r.add_argument("-o", "--output", required=True, help="an .mcap file, or a folder for a file named by time")
+    r.add_argument("--split-mb", type=float, default=0.0, help="start a new file past this size (0: never)")
+    r.add_argument(
+        "--split-s",
+        type=float,
+        default=3600.0,
+        help="start a new file after this long (0: never; a file's index costs ~1 KB of memory per chunk)",
+    )
+    r.add_argument("--chunk-s", type=float, default=1.0, help="close a chunk at least this often: what a crash loses")
+    r.add_argument("--overwrite", action="store_true", help="replace existing files")
+    r.set_defaults(func=_record)
+
+    m = sub.add_parser("mcap", help="MCAP file maintenance")
+    m_sub = m.add_subparsers(dest="mcap_cmd", required=True)
+    rec = m_sub.add_parser("recover", help="a complete, indexed file from a killed recording")
+    rec.add_argument("input")
+    rec.add_argument("output")
+    rec.set_defaults(func=_recover)
+
+    i = sub.add_parser("inspect", help="channels, counts, gaps and drops of a recording")
+    i.add_argument("file")
+    i.add_argument("--json", action="store_true")
+    i.add_argument("--gap-factor", type=float, default=5.0, help="a gap is an interval > this x the median")
+    i.set_defaults(func=_inspect)
+
+    p = sub.add_parser("plot", help="a figure like the paper's Fig. 4 from a recording")
+    p.add_argument("file")
+    p.add_argument("-o", "--output", required=True, help="PNG file")
+    p.add_argument("--segment", type=int, default=-1, help="which tracking segment (default: the last)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_plot)
+
+    rp = sub.add_parser("replay", help="play a recording back onto Zenoh and a CAN bus")
+    rp.add_argument("file")
+    rp.add_argument("--rate", type=float, default=1.0, help="1: real time, 2: twice as fast, 0: as fast as possible")
+    rp.add_argument("--zenoh-connect", nargs="+", action="extend", metavar="ENDPOINT", help="Zenoh endpoints")
+    rp.add_argument("--can", default=None, help="CAN bus to put the recorded frames on")
+    rp.add_argument("--robot", default=None, help="publish under youbot/<robot> instead of the recorded prefix")
+    rp.add_argument("--include-commands", action="store_true", help="also replay setpoint, cmd and sim/fault")
+    rp.set_defaults(func=_replay)
+
+    e = sub.add_parser("export", help="export a recording's CAN frames")
+    e.add_argument("file")
+    e.add_argument("--candump", required=True, help="candump -L log file to write")
+    e.add_argument("--interface", default="can0", help="interface name on each line")
+    e.set_defaults(func=_export)
