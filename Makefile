@@ -16,8 +16,9 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# the embedded default: emulator + daemon + recorder on this machine, the paper's circle
 demo: $(STAMP)
-	$(BIN)/firmware-sim offline --plot runs/offline/fig4.png
+	$(BIN)/youbot-hil demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check $(SRC)
@@ -25,8 +26,14 @@ lint: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
-test: lint
-	$(BIN)/pytest
+# both tiers: everything on loopback, then the vcan tier (native vcan0, else a VM, else a loud skip)
+test: lint test-unit test-vcan
+
+test-unit: $(STAMP)
+	$(BIN)/pytest -m "not vcan"
+
+test-vcan: $(STAMP)
+	$(BIN)/python tests/vcan_tier.py
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run_all

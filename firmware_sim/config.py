@@ -12,7 +12,7 @@ from pydantic import Field
 
 from firmware_sim.plant import PlantParams
 from youbot_hil.config import (
-    REPO_CONFIGS,
+    CONFIG_DIR,
     CanConfig,
     ConfigPath,
     LoggingConfig,
@@ -34,8 +34,8 @@ class EmulatorConfig(Section):
 
     robot: str = Field("youbot1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
     can: CanConfig = CanConfig()
-    drive_eds: ConfigPath = REPO_CONFIGS / "youbot_drive.eds"
-    pose_eds: ConfigPath = REPO_CONFIGS / "youbot_pose_sensor.eds"
+    drive_eds: ConfigPath = CONFIG_DIR / "youbot_drive.eds"
+    pose_eds: ConfigPath = CONFIG_DIR / "youbot_pose_sensor.eds"
     physics_hz: float = Field(1000.0, ge=100.0, le=20_000.0, description="physics step rate, independent of SYNC")
     space_replies: bool = Field(False, description="release replies one frame time apart, as a real bus would")
     handshake_quiet_s: float = Field(0.1, ge=0.0, le=5.0, description="socketcand hub: quiet time after rawmode")

@@ -84,11 +84,24 @@ class Stack:
     bus: str | None = None
     daemon_cfg: dict[str, Any] = field(default_factory=dict)
     sim_cfg: dict[str, Any] = field(default_factory=dict)
+    router: str | None = None  # every process a client of this router (with these credentials)
+    user: str | None = None
+    password_file: Path | None = None
+    login: tuple[str, Path] | None = None  # the test session's user and password file at the router
 
     def __post_init__(self) -> None:
         from youbot_hil.topology import merge
 
-        self.topo = Topology(self.tmp, self.robot, self.bus, merge(TEST_DAEMON, self.daemon_cfg), self.sim_cfg)
+        self.topo = Topology(
+            self.tmp,
+            self.robot,
+            self.bus,
+            merge(TEST_DAEMON, self.daemon_cfg),
+            self.sim_cfg,
+            router=self.router,
+            user=self.user,
+            password_file=self.password_file,
+        )
         self.bus = self.topo.bus
         self.keys = Keys(self.robot)
         self.z_daemon, self.z_sim = self.topo.z_daemon, self.topo.z_sim
@@ -105,11 +118,11 @@ class Stack:
     def sim(self) -> Proc | None:
         return self.topo.sim
 
-    def start_sim(self) -> Proc:
-        return self.topo.start_sim()
+    def start_sim(self, timeout: float = 30.0) -> Proc:
+        return self.topo.start_sim(timeout)
 
-    def start_daemon(self, env: dict[str, str] | None = None) -> Proc:
-        return self.topo.start_daemon(env)
+    def start_daemon(self, env: dict[str, str] | None = None, timeout: float = 30.0) -> Proc:
+        return self.topo.start_daemon(env, timeout)
 
     def up(self, observe: bool = True) -> Stack:
         """Start everything and wait for the daemon to be inactive."""
@@ -122,13 +135,19 @@ class Stack:
         return self
 
     def connect(self) -> None:
-        cfg = {
-            "mode": "peer",
-            "scouting": {"multicast": {"enabled": False}, "delay": 0},
-            "listen": {"endpoints": []},
-            "connect": {"endpoints": [self.z_daemon, self.z_sim]},
-        }
-        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
+        if self.router is None:
+            cfg: dict[str, Any] = {
+                "mode": "peer",
+                "scouting": {"multicast": {"enabled": False}, "delay": 0},
+                "listen": {"endpoints": []},
+                "connect": {"endpoints": [self.z_daemon, self.z_sim]},
+            }
+            self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
+        else:
+            from youbot_hil.transport.session import open_session, tool_config
+
+            user, pw = self.login or (None, None)
+            self.session = open_session(tool_config([self.router], user=user, password_file=pw), listen=False)
         for key in ("event", "telemetry/state", "telemetry/timing", "telemetry/estimator", "sim/event", "sim/truth"):
             self._subs[key] = self.session.declare_subscriber(
                 f"{self.keys.root}/{key}", zenoh.handlers.RingChannel(200_000)

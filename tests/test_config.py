@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from youbot_hil.config import REPO_CONFIGS, ConfigError, DaemonConfig, load_daemon_config
+from youbot_hil.config import CONFIG_DIR, ConfigError, DaemonConfig, load_daemon_config
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -19,7 +19,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_shipped_config_equals_embedded_defaults() -> None:
-    assert load_daemon_config(REPO_CONFIGS / "youbot.toml") == DaemonConfig()
+    assert load_daemon_config(CONFIG_DIR / "youbot.toml") == DaemonConfig()
 
 
 @pytest.mark.parametrize(

@@ -82,3 +82,29 @@ def test_loop_stats_percentiles_over_the_window() -> None:
     assert 48.0 <= m.jitter_p50_us <= 51.0
     assert m.compute_p99_us == 10.0 and m.latency_p50_us == 500.0
     assert json.dumps(m.__dict__)
+
+
+def test_master_walks_every_drive_state_to_its_target_on_the_emulated_state_machine() -> None:
+    """The master's controlword rule against the emulator's CiA 402 machine: from any state
+    (but Fault, which needs a reset) it reaches Switched On and Operation Enabled."""
+    from firmware_sim.cia402 import PowerDriveSystem
+    from youbot_hil.hardware.cia402 import State, controlword_towards
+
+    starts = [State.SWITCH_ON_DISABLED, State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED]
+    for target in (State.SWITCHED_ON, State.OPERATION_ENABLED):
+        for start in starts:
+            pds = PowerDriveSystem()
+            pds.state = start
+            for _ in range(5):
+                pds.controlword(controlword_towards(pds.state, target))
+            assert pds.state is target, (start, target, pds.state)
+    pds = PowerDriveSystem()
+    pds.state = State.OPERATION_ENABLED
+    pds.controlword(controlword_towards(pds.state, State.SWITCHED_ON, quick_stop=True))  # estop
+    assert pds.state is State.QUICK_STOP_ACTIVE
+    pds.controlword(controlword_towards(pds.state, State.SWITCHED_ON))  # held until the ramp ends
+    assert pds.state is State.QUICK_STOP_ACTIVE
+    pds.stopped()
+    for _ in range(3):
+        pds.controlword(controlword_towards(pds.state, State.SWITCHED_ON))
+    assert pds.state is State.SWITCHED_ON

@@ -14,7 +14,7 @@ import pytest
 import zenoh
 from pydantic import BaseModel
 
-from youbot_hil.config import REPO_CONFIGS, ZenohConfig
+from youbot_hil.config import CONFIG_DIR, ZenohConfig
 from youbot_hil.messages import Event, schemas
 from youbot_hil.record.export import candump_line
 from youbot_hil.record.reader import Recording, RecordingFormatError
@@ -215,7 +215,7 @@ def test_candump_error_frames_carry_the_error_flag() -> None:
 
 
 def test_the_foxglove_layout_is_well_formed() -> None:
-    doc = json.loads((REPO_CONFIGS / "foxglove-layout.json").read_text())
+    doc = json.loads((CONFIG_DIR / "foxglove-layout.json").read_text())
     assert set(doc) >= {"configById", "layout", "globalVariables", "playbackConfig"}
 
     def leaves(node: Any) -> list[str]:

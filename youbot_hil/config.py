@@ -8,6 +8,7 @@ problem, ``file: field: reason``, and nothing starts. The emulator's own config
 
 from __future__ import annotations
 
+import sys
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
@@ -27,7 +28,15 @@ from youbot_hil.control.controller import ControllerParams
 from youbot_hil.hardware.bus import parse_bus_spec
 from youbot_hil.hardware.youbot import DRIVE_TICKS_PER_RAD
 
-REPO_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+def _config_dir() -> Path:
+    """configs/ of the source tree (development and editable installs), else where pip put the
+    data files of a regular install ({sys.prefix}/share/youbot-hil, see pyproject's data-files)."""
+    tree = Path(__file__).resolve().parent.parent / "configs"
+    return tree if tree.is_dir() else Path(sys.prefix) / "share" / "youbot-hil"
+
+
+CONFIG_DIR = _config_dir()  #: the shipped EDS files and default configs
 
 Vec3 = tuple[float, float, float]
 
@@ -85,8 +94,8 @@ class CanConfig(Section):
 class CanopenConfig(Section):
     """CANopen network management: EDS files, heartbeats, boot-up, SDO."""
 
-    drive_eds: ConfigPath = Field(REPO_CONFIGS / "youbot_drive.eds", description="EDS of the 9 drives")
-    pose_eds: ConfigPath = Field(REPO_CONFIGS / "youbot_pose_sensor.eds", description="EDS of the pose sensor")
+    drive_eds: ConfigPath = Field(CONFIG_DIR / "youbot_drive.eds", description="EDS of the 9 drives")
+    pose_eds: ConfigPath = Field(CONFIG_DIR / "youbot_pose_sensor.eds", description="EDS of the pose sensor")
     master_heartbeat_ms: int = Field(50, ge=10, le=10_000, description="the master's own heartbeat (node 0x7F)")
     node_heartbeat_ms: int = Field(50, ge=10, le=10_000, description="0x1017 written to every node")
     node_heartbeat_timeout_ms: int = Field(

@@ -132,6 +132,10 @@ class Topology:
     daemon_cfg: dict[str, Any] = field(default_factory=dict)
     sim_cfg: dict[str, Any] = field(default_factory=dict)
     procs: list[Proc] = field(default_factory=list)
+    #: every process a client of this Zenoh router (the deployed layout), logging in with these
+    router: str | None = None
+    user: str | None = None
+    password_file: Path | None = None
 
     def __post_init__(self) -> None:
         self.workdir.mkdir(parents=True, exist_ok=True)
@@ -155,7 +159,7 @@ class Topology:
         base = {
             "robot": self.robot,
             "can": {"bus": self.bus},
-            "zenoh": {"listen": [self.z_daemon], "connect": [self.z_sim]},
+            "zenoh": self._zenoh([self.z_daemon], [self.z_sim]),
             "logging": {"format": "json", "level": "info"},
         }
         p = self.workdir / f"daemon-{len(self.procs)}.toml"
@@ -167,12 +171,21 @@ class Topology:
         base = {
             "robot": self.robot,
             "can": {"bus": self.bus},
-            "zenoh": {"listen": [self.z_sim]},
+            "zenoh": self._zenoh([self.z_sim], []),
             "logging": {"format": "json"},
         }
         p = self.workdir / f"sim-{len(self.procs)}.toml"
         p.write_text(to_toml(merge(base, self.sim_cfg)))
         return p
+
+    def _zenoh(self, listen: list[str], connect: list[str]) -> dict[str, Any]:
+        """A process's [zenoh] section: peers on loopback, or clients of the router."""
+        if self.router is None:
+            return {"listen": listen, "connect": connect}
+        z: dict[str, Any] = {"mode": "client", "listen": [], "connect": [self.router]}
+        if self.user is not None:
+            z.update(user=self.user, password_file=str(self.password_file))
+        return z
 
     # ------------------------------------------------------------------ processes
 
@@ -213,22 +226,24 @@ class Topology:
         return self.sim
 
     def start_daemon(self, env: dict[str, str] | None = None, timeout: float = 30.0) -> Proc:
-        """Start the controller daemon; wait until its Zenoh endpoint accepts connections."""
+        """Start the controller daemon; wait until its Zenoh session is up."""
         self.daemon = daemon = self.spawn(
             "daemon", [str(BIN / "youbot-hil"), "run", "--config", str(self.daemon_config())], env
         )
         host, port = self.z_daemon.removeprefix("tcp/").rsplit(":", 1)
 
-        def listening() -> bool:
+        def up() -> bool:
             if not daemon.alive():
                 raise RuntimeError(f"youbot-hil run exited:\n{daemon.text()}")
+            if self.router is not None:  # it listens nowhere: its session is open once it says so
+                return '"daemon starting"' in daemon.text()
             try:
                 with socket.create_connection((host, int(port)), timeout=0.2):
                     return True
             except OSError:
                 return False
 
-        wait_until(listening, timeout, f"the daemon's Zenoh endpoint {self.z_daemon}")
+        wait_until(up, timeout, f"the daemon's Zenoh session ({self.router or self.z_daemon})")
         return daemon
 
     def start_recorder(self, out: Path, extra: list[str] | None = None) -> Proc:
@@ -242,9 +257,7 @@ class Topology:
                 "--robot",
                 self.robot,
                 "--connect",
-                self.z_daemon,
-                "--connect",
-                self.z_sim,
+                *([self.router] if self.router else [self.z_daemon, self.z_sim]),
                 "--can",
                 self.bus,
                 "-o",

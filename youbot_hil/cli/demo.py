@@ -10,14 +10,15 @@ from typing import Any
 
 
 def _demo(a: argparse.Namespace) -> int:
-    from youbot_hil.demo import run
+    from youbot_hil.demo import demo
+    from youbot_hil.tools.client import ToolError
 
     try:
-        summary = run(Path(a.out), duration=a.duration, laps=a.laps, progress=not a.json)
+        summary = demo(Path(a.out), duration=a.duration, laps=a.laps, progress=not a.json)
     except KeyboardInterrupt:
         print("demo interrupted: every process it started was stopped", file=sys.stderr)
         return 130
-    except (RuntimeError, TimeoutError) as err:
+    except (RuntimeError, TimeoutError, ToolError) as err:
         print(f"youbot-hil demo: {err}", file=sys.stderr)
         return 1
     if a.json:

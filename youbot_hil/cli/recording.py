@@ -28,9 +28,13 @@ def _record(args: argparse.Namespace) -> int:
     if args.chunk_s <= 0 or args.split_mb < 0 or args.split_s < 0:
         print("youbot-hil record: --chunk-s must be > 0, --split-mb and --split-s >= 0", file=sys.stderr)
         return 2
+    z = cfg.zenoh
     opts = RecordOptions(
         robot=cfg.robot,
-        connect=args.connect or list(cfg.zenoh.listen),
+        # the daemon's own endpoints, or, when it is a client of a router, the router's
+        connect=args.connect or list(z.listen or z.connect),
+        user=z.user,
+        password_file=z.password_file,
         can=None if args.no_can else (args.can or cfg.can.bus),
         output=Path(args.output),
         split_bytes=int(args.split_mb * MB),

@@ -83,3 +83,24 @@ def state_from_statusword(sw: int) -> State:
     if sw & 0x4F == 0x08:
         return State.FAULT
     raise ValueError(f"statusword 0x{sw:04X} names no CiA 402 state")
+
+
+def controlword_towards(state: State, target: State, quick_stop: bool = False) -> int:
+    """The controlword that moves a drive in ``state`` one step towards ``target``.
+
+    Targets are SWITCHED_ON (inactive) and OPERATION_ENABLED (active). A drive in Quick Stop
+    Active is held there until its ramp ends; with ``quick_stop`` an enabled drive is quick-stopped
+    instead of disabled (estop). Faults are the supervisor's business: from Fault this only asks
+    for a shutdown, never a fault reset.
+    """
+    if state is State.QUICK_STOP_ACTIVE or (quick_stop and state is State.OPERATION_ENABLED):
+        return CMD_QUICK_STOP
+    if state is State.SWITCH_ON_DISABLED:
+        return CMD_SHUTDOWN
+    if state is State.READY_TO_SWITCH_ON:
+        return CMD_SWITCH_ON
+    if state is State.SWITCHED_ON:
+        return CMD_ENABLE_OPERATION if target is State.OPERATION_ENABLED else CMD_SWITCH_ON
+    if state is State.OPERATION_ENABLED:
+        return CMD_ENABLE_OPERATION if target is State.OPERATION_ENABLED else CMD_DISABLE_OPERATION
+    return CMD_SHUTDOWN

@@ -30,12 +30,11 @@ from youbot_hil.hardware.base_kinematics import Odometry
 from youbot_hil.hardware.canopen_ids import NmtCommand
 from youbot_hil.hardware.canopen_master import BringUpError, NodeIdentity
 from youbot_hil.hardware.cia402 import (
-    CMD_DISABLE_OPERATION,
     CMD_DISABLE_VOLTAGE,
     CMD_ENABLE_OPERATION,
     CMD_QUICK_STOP,
     CMD_SHUTDOWN,
-    CMD_SWITCH_ON,
+    controlword_towards,
     state_from_statusword,
 )
 from youbot_hil.hardware.cia402 import State as DriveState
@@ -74,30 +73,6 @@ class Outbound(Protocol):
     def timing(self, payload: bytes) -> None: ...
     def event(self, payload: bytes) -> None: ...
     def answer_status(self, payload_for: object) -> int: ...
-
-
-def _cw_inactive(st: DriveState, estop: bool) -> int:
-    """Controlword that walks a drive to Switched On (or finishes a quick stop)."""
-    if st is DriveState.QUICK_STOP_ACTIVE or (estop and st is DriveState.OPERATION_ENABLED):
-        return CMD_QUICK_STOP
-    if st is DriveState.SWITCH_ON_DISABLED:
-        return CMD_SHUTDOWN
-    if st is DriveState.OPERATION_ENABLED:
-        return CMD_DISABLE_OPERATION
-    if st in (DriveState.READY_TO_SWITCH_ON, DriveState.SWITCHED_ON):
-        return CMD_SWITCH_ON
-    return CMD_SHUTDOWN
-
-
-def _cw_enable(st: DriveState) -> int:
-    """Controlword that walks a drive to Operation Enabled."""
-    if st in (DriveState.SWITCHED_ON, DriveState.OPERATION_ENABLED):
-        return CMD_ENABLE_OPERATION
-    if st is DriveState.READY_TO_SWITCH_ON:
-        return CMD_SWITCH_ON
-    if st is DriveState.QUICK_STOP_ACTIVE:
-        return CMD_QUICK_STOP
-    return CMD_SHUTDOWN
 
 
 @dataclass
@@ -513,7 +488,7 @@ class ControlLoop:
             ):
                 self._estop = False  # the quick stop is done; walk the drives back to Switched On
             estop = self._estop
-            return [_cw_inactive(s, estop) for s in states], self._zero
+            return [controlword_towards(s, DriveState.SWITCHED_ON, estop) for s in states], self._zero
         # ACTIVE
         if not all(s is DriveState.OPERATION_ENABLED for s in states):
             if now - self._activated_at > self.cfg.canopen.enable_timeout_s:
@@ -525,7 +500,7 @@ class ControlLoop:
                 )
                 return [CMD_QUICK_STOP] * N, self._zero
             self.phase = "idle"
-            return [_cw_enable(s) for s in states], self._zero
+            return [controlword_towards(s, DriveState.OPERATION_ENABLED) for s in states], self._zero
         omega = self._control(verdict, complete, now)
         self._target = drv.ticks(self.js.drives_from_omega(omega))
         return [CMD_ENABLE_OPERATION] * N, self._target

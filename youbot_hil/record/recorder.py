@@ -62,7 +62,7 @@ from youbot_hil.transport.zenoh_io import json_encoding
 
 log = structlog.get_logger("youbot_hil.record")
 
-POLL_S: Final = 0.002  #: longest wait for a CAN frame before the Zenoh ring is drained again
+POLL_S: Final = 0.01  #: longest wait for a CAN frame before the Zenoh ring is drained again
 RING: Final = 8192  #: Zenoh samples held while the loop is busy (bounded: the oldest are dropped)
 FRAMES_PER_TURN: Final = 2000  #: CAN frames read in a row before the ring gets its turn
 MAX_STAMP_S: Final = 1e10  #: a stamp beyond this (year 2286) is not a wall-clock time
@@ -79,10 +79,10 @@ def status_key(keys: Keys) -> str:
     return f"{keys.root}/recorder/status"
 
 
-def connect_config(endpoints: list[str]) -> ZenohConfig:
+def connect_config(endpoints: list[str], user: str | None = None, password_file: Path | None = None) -> ZenohConfig:
     """A session that connects to every endpoint and listens on none: a client for one endpoint,
-    a peer for several (a client links to the first that answers only)."""
-    cfg = tool_config(endpoints)
+    a peer for several (a client links to the first that answers only); usrpwd when given."""
+    cfg = tool_config(endpoints, user=user, password_file=password_file)
     return cfg.model_copy(update={"mode": "peer"}) if len(endpoints) > 1 else cfg
 
 
@@ -235,6 +235,8 @@ class RecordOptions:
     connect: list[str]
     can: str | None
     output: Path
+    user: str | None = None
+    password_file: Path | None = None
     split_bytes: int = 0
     split_s: float = 0.0
     chunk_s: float = 1.0
@@ -281,7 +283,7 @@ def run(opts: RecordOptions) -> int:
     logs.configure(opts.config.logging.level, opts.config.logging.format)
     keys = Keys(opts.robot)
     try:
-        session = open_session(connect_config(opts.connect), listen=False)
+        session = open_session(connect_config(opts.connect, opts.user, opts.password_file), listen=False)
     except SessionError as err:
         print(f"youbot-hil record: {err}", file=sys.stderr)
         return 1

@@ -1,0 +1,102 @@
+"""Accuracy on the paper's circle: offline (the model, no bus) and over the bus (all processes).
+
+Offline: every controller (STKF-FREN-SMC, the oracle Jacobian with the same SMC, Broyden,
+fixed gains), both modes, nominal, with 0.1 mm pose noise, and with a 10 % link-length change
+in the middle of the first lap (the oracle keeps the old model). Over the bus: the selectable
+controllers and both modes, and the emulator's faults (1 % frame loss, pose dropouts) during
+the circle. Metrics over the second lap; Jacobian error against the emulator's ground truth.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from firmware_sim.offline import OfflineSpec, run_offline
+from youbot_hil.bench.circle_run import CircleRun
+from youbot_hil.bench.circle_run import run as run_circle
+from youbot_hil.control.controller import ControllerParams
+from youbot_hil.control.trajectory import Circle
+
+CONTROLLERS = ("stkf", "oracle", "broyden", "fixed")
+
+
+def _params(name: str, mode: str) -> ControllerParams:
+    p = ControllerParams.model_validate({"name": name})
+    return p.model_copy(update={"smc": p.smc.model_copy(update={"mode": mode})})
+
+
+def offline(quick: bool) -> list[dict[str, Any]]:
+    """The offline matrix."""
+    scenarios: list[tuple[str, dict[str, Any]]] = [
+        ("nominal", {}),
+        ("noise 0.1 mm", {"pose_noise_m": 1e-4}),
+        ("links +10 % at t = 10 s", {"link_change": 1.1, "link_change_at_s": 10.0}),
+    ]
+    rows = []
+    for mode in ("paper",) if quick else ("paper", "feedforward"):
+        for scenario, kw in scenarios[:1] if quick and mode != "paper" else scenarios:
+            for name in CONTROLLERS if not quick or scenario == "nominal" else ("stkf", "oracle"):
+                r = run_offline(OfflineSpec(controller=_params(name, mode), circle=Circle(), **kw))
+                s = r.summary()
+                rows.append(
+                    {
+                        "where": "offline",
+                        "controller": name,
+                        "mode": mode,
+                        "scenario": scenario,
+                        "rms_error_mm": s["rms_error_mm"],
+                        "max_error_mm": s["max_error_mm"],
+                        "jacobian_rel_error": s["jacobian_rel_error"],
+                        "wall_s": s["wall_s"],
+                    }
+                )
+    return rows
+
+
+def over_the_bus(quick: bool, workdir: Path | None = None) -> list[dict[str, Any]]:
+    """Circle runs of the whole system (the oracle is not selectable: the daemon is model-free)."""
+    root = Path(workdir or tempfile.mkdtemp(prefix="bench-accuracy-"))
+    duration = 20.0 if quick else 40.0
+    runs: list[tuple[str, str, str, list[dict[str, Any]]]] = [("stkf", "paper", "nominal", [])]
+    if not quick:
+        runs += [
+            ("stkf", "feedforward", "nominal", []),
+            ("broyden", "paper", "nominal", []),
+            ("fixed", "paper", "nominal", []),
+            ("stkf", "paper", "frame loss 1 %", [{"fault": "frame_loss", "value": 0.01}]),
+            ("stkf", "paper", "pose dropout 0.2 s", [{"fault": "pose_dropout", "duration_s": 0.2, "at_s": 0.0}]),
+        ]
+    rows: list[dict[str, Any]] = []
+    for i, (name, mode, scenario, faults) in enumerate(runs):
+        spec = CircleRun(root / f"run{i}", controller=name, mode=mode, laps=2.0, duration=duration, faults=faults)
+        try:
+            r = run_circle(spec)
+        except (RuntimeError, TimeoutError) as err:
+            rows.append({"where": "bus", "controller": name, "mode": mode, "scenario": scenario, "error": str(err)})
+            continue
+        rows.append(
+            {
+                "where": "bus",
+                "controller": name,
+                "mode": mode,
+                "scenario": scenario,
+                "duration_s": duration,
+                **{
+                    k: r[k]
+                    for k in (
+                        "rms_error_mm",
+                        "max_error_mm",
+                        "jacobian_rel_error",
+                        "cycles",
+                        "overruns",
+                        "skipped_periods",
+                        "jitter_p99_us",
+                        "bus_load_pct",
+                        "transport",
+                    )
+                },
+            }
+        )
+    return rows
