@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from youbot_hil.bench.floor import Beside
 from youbot_hil.tools.client import ToolClient
 from youbot_hil.topology import BIN, Topology, free_port, wait_until
 
@@ -67,30 +67,16 @@ def run(n: int, rate: float, seconds: float) -> dict[str, Any]:
             for i in range(n):
                 robot = f"r{i + 1}"
                 with ToolClient(robot, [ep], timeout_s=5.0) as c:
-                    wait_until(lambda: c.status().get("lifecycle") == "inactive", 60, f"{robot} inactive")
+                    wait_until(lambda: c.status_field("lifecycle") == "inactive", 60, f"{robot} inactive")
                     c.command("activate")
                     c.setpoint({"kind": "circle", "laps": 100, "duration": 4000})
             time.sleep(5.0)  # the probes
-            floor_out = tmp / "floor.json"
-            floor = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "youbot_hil.bench.floor",
-                    "--rate",
-                    str(rate),
-                    "--seconds",
-                    str(seconds),
-                    "--out",
-                    str(floor_out),
-                ]
-            )
+            floor = Beside(rate, seconds, tmp / "floor.json")
             keys = [f"youbot/r{i + 1}/telemetry/state" for i in range(n)]
             for key, msg in monitor.stream(keys, seconds):
                 if msg["lifecycle"] == "active":
                     states.setdefault(key.split("/")[1], []).append(msg["late_us"])
-            floor.wait(seconds + 30)
-            fl = json.loads(floor_out.read_text())
+            fl = floor.result()
             fleet = monitor.robots()
     finally:
         for t in topos:

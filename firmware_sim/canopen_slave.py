@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import canopen
+import structlog
 from canopen import SdoAbortedError
 from canopen import objectdictionary as odmod
 from canopen.sdo.server import SdoServer
@@ -34,19 +35,12 @@ from youbot_hil.hardware.canopen_ids import (
     NmtCommand,
     NmtState,
 )
+from youbot_hil.hardware.pdo import STRUCT_CODES
 
 Send = Callable[[int, bytes], None]
-
-_STRUCT_CODES = {
-    odmod.BOOLEAN: "?",
-    odmod.INTEGER8: "b",
-    odmod.INTEGER16: "h",
-    odmod.INTEGER32: "i",
-    odmod.UNSIGNED8: "B",
-    odmod.UNSIGNED16: "H",
-    odmod.UNSIGNED32: "I",
-    odmod.REAL32: "f",
-}
+log = structlog.get_logger("firmware_sim.canopen_slave")
+SDO_ABORT_GENERAL = 0x08000000
+SDO_ABORT_COMMAND = 0x05040001
 
 
 class EmulatorNetwork(canopen.Network):
@@ -95,8 +89,14 @@ class ObjectStore:
             raise SdoAbortedError(0x06020000)
         obj = od[index]
         if isinstance(obj, odmod.ODVariable):
+            # A VAR has only subindex 0: any other subindex names no object (CiA 301: 0x06090011);
+            # before this check, 0x1000:05 read the device type.
+            if subindex != 0:
+                raise SdoAbortedError(0x06090011)
             return obj
-        if subindex not in obj:
+        # the subindices the EDS defines: canopen's ODArray makes up an entry for any subindex 1-255
+        # (``in`` is true for all of them), so 0x1016:02 used to be accepted and stored
+        if subindex not in obj.subindices:
             raise SdoAbortedError(0x06090011)
         var = obj[subindex]
         assert isinstance(var, odmod.ODVariable)
@@ -157,6 +157,11 @@ class SlaveNode:
         self.store.changed = self._changed
         self.sdo = SdoServer(SDO_RX_BASE + node_id, SDO_TX_BASE + node_id, self.store)
         self.sdo.network = network
+        # canopen's SdoServer packs its abort replies with the index of the last initiate request and
+        # starts with None: a segment request or an invalid command specifier as a node's first SDO
+        # request raised struct.error out of on_request, which ended the emulator's loop. Start at 0:0.
+        self.sdo._index = 0
+        self.sdo._subindex = 0
         self._send = send
         self.nmt = NmtState.BOOT_UP
         self.alive = True
@@ -211,7 +216,18 @@ class SlaveNode:
         """An SDO request; served in Pre-operational and Operational only."""
         if self.nmt in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL):
             self._now = now
-            self.sdo.on_request(SDO_RX_BASE + self.id, data, now)
+            if data[0] & 0xE0 in (0x00, 0x60) and self.sdo._buffer is None:
+                # a download or upload segment with no segmented transfer ever begun: canopen's server
+                # would fail on its missing buffer; answer as CiA 301 says (command specifier not valid)
+                self.rx_errors += 1
+                self._send(SDO_TX_BASE + self.id, struct.pack("<BHBL", 0x80, 0, 0, SDO_ABORT_COMMAND))
+                return
+            try:
+                self.sdo.on_request(SDO_RX_BASE + self.id, data, now)
+            except Exception:  # a malformed request costs an abort, never the node (or the emulator's loop)
+                self.rx_errors += 1
+                log.exception("SDO request failed", node=self.id, request=data.hex())
+                self._send(SDO_TX_BASE + self.id, struct.pack("<BHBL", 0x80, 0, 0, SDO_ABORT_GENERAL))
 
     def _validate(self, index: int, subindex: int, value: int) -> None:
         """Before an SDO write is kept: mapping entries must name mappable objects."""
@@ -270,7 +286,7 @@ class SlaveNode:
         for sub in range(1, self.store.get(mapping, 0) + 1):
             e = self.store.get(mapping, sub)
             index, subindex = e >> 16, (e >> 8) & 0xFF
-            fmt += _STRUCT_CODES[self.store.variable(index, subindex).data_type or 0]
+            fmt += STRUCT_CODES[self.store.variable(index, subindex).data_type or 0]
             entries.append((index, subindex))
         return CompiledPdo(number, cob & 0x7FF, not cob & 0x80000000, trans, struct.Struct(fmt), tuple(entries))
 
@@ -293,7 +309,7 @@ class SlaveNode:
             return
         if len(data) < pdo.size:
             self.rx_errors += 1
-            self.emcy(EmcyCode.PDO_LENGTH, register=0x10)
+            self.emcy(EmcyCode.PDO_LENGTH, register=0x11)  # generic + communication (bit 0 was missing)
             return
         if pdo.trans_type <= 240:
             self._rpdo_pending[cob_id] = data
@@ -364,6 +380,14 @@ class SlaveNode:
             self.consumer_expired = True
             self.emcy(EmcyCode.HEARTBEAT, register=0x11)
             self.on_consumer_timeout(now)
+
+    def next_timer(self) -> float:
+        """When tick has something to do next: the heartbeat, or the consumer timeout (inf if neither)."""
+        t = self._hb_next
+        last = self._consumer_last
+        if last is not None and not self.consumer_expired:
+            t = min(t, last + self.consumer_timeout_s + 1e-4)  # tick fires once the timeout is exceeded
+        return t
 
     def on_consumer_timeout(self, now: float) -> None:
         """The monitored producer (the master) fell silent (subclasses react)."""

@@ -100,11 +100,19 @@ def _serve(argv: Sequence[str]) -> int:
     return serve(cfg, with_zenoh=not a.no_zenoh)
 
 
+def _bench(argv: Sequence[str]) -> int:
+    from firmware_sim.bench import main as bench_main
+
+    return bench_main(argv)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``firmware-sim`` command."""
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] == "offline":
         return _offline(args[1:])
+    if args and args[0] == "bench":
+        return _bench(args[1:])
     return _serve(args)
 
 

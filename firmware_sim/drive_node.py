@@ -30,6 +30,19 @@ ERR_REG_COMMUNICATION = 0x10
 ERR_REG_MANUFACTURER = 0x80
 
 
+def error_register_for(code: int) -> int:
+    """The error register bit (0x1001, CiA 301) that an emergency error code's class sets."""
+    if 0x2000 <= code < 0x3000:
+        return ERR_REG_CURRENT
+    if 0x3000 <= code < 0x4000:
+        return 0x04  # voltage
+    if 0x4000 <= code < 0x5000:
+        return 0x08  # temperature
+    if 0x8100 <= code < 0x8300:
+        return ERR_REG_COMMUNICATION
+    return ERR_REG_MANUFACTURER
+
+
 def _wrap32(x: int) -> int:
     """An encoder count as the int32 the drive reports (wraps around)."""
     return (x + (1 << 31)) % INT32 - (1 << 31)
@@ -118,6 +131,13 @@ class DriveNode(SlaveNode):
                 self.emcy(EmcyCode.ERROR_RESET, register=0)
         elif key == (0x60FF, 0):
             self.target_ticks = value
+        elif key == (0x6060, 0):
+            # 0x6060 is PDO-mappable in the EDS, but only an SDO write used to change the mode: mapped
+            # into an RPDO it did nothing. An unsupported mode by RPDO (no abort possible) is ignored.
+            if value in (0, MODE_CSV):
+                self.mode = value
+            else:
+                self.store.values[key] = self.store.variable(*key).encode_raw(self.mode)
 
     def sample(self, now: float) -> None:
         """Latch position, velocity and current at SYNC (what TPDOs and SDO reads report)."""

@@ -8,6 +8,7 @@ its duration ends (or on ``clear``). A scenario file lists faults with their sta
 from __future__ import annotations
 
 import heapq
+import math
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -170,6 +171,10 @@ class FaultInjector:
                 self.emu.revive(nid)
         self.emu.set_link_scale(1.0)
         self.emu.plant.set_payload(0.0)
+
+    def next_due(self) -> float:
+        """When tick has something to do next (inf if nothing is scheduled)."""
+        return min(self._scripted[0][0] if self._scripted else math.inf, self._undo[0][0] if self._undo else math.inf)
 
     def tick(self, now: float) -> None:
         """Run scripted faults that are due; undo faults whose duration ended."""

@@ -584,7 +584,9 @@ class HubBus(can.BusABC):
 
     def __init__(self, hub: SocketcandHub, name: str) -> None:
         self._hub = hub
-        self._queue: queue.SimpleQueue[can.Message | None] = queue.SimpleQueue()
+        # queue.Queue, not SimpleQueue: in CPython 3.11 SimpleQueue.get(timeout=...) can block for
+        # ever when a signal lands near the end of its timeout, and firmware-sim stops on SIGTERM
+        self._queue: queue.Queue[can.Message | None] = queue.Queue()
         self.channel_info = f"socketcand hub {hub.host}:{hub.port} participant {name!r}"
         super().__init__(channel=name)
 

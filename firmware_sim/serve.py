@@ -64,7 +64,7 @@ def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
     )
     try:
         while not stop.is_set():
-            emu.poll(0.01)  # physics and due replies wake it earlier; faults wait at most 10 ms
+            emu.poll(0.01)  # frames, due replies and node timers wake it earlier; faults wait at most 10 ms
             if link is not None:
                 for f in link.faults():
                     if isinstance(f, str):

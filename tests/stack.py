@@ -10,17 +10,15 @@ its pid at the end. Supervision limits are sized for VMs that stall for tens of 
 from __future__ import annotations
 
 import json
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import can
 import zenoh
 
-from youbot_hil.hardware.bus import open_bus
+from youbot_hil.bench.bus_observer import BusObserver, Frame
 from youbot_hil.topology import BIN as _BIN
 from youbot_hil.topology import Proc, Topology, wait_until
 from youbot_hil.transport.keys import Keys
@@ -28,43 +26,6 @@ from youbot_hil.transport.keys import Keys
 __all__ = ["BIN", "Frame", "Proc", "Stack", "wait_until"]
 
 BIN = _BIN
-
-
-@dataclass
-class Frame:
-    """A frame the observer saw, with the observer's monotonic receive time."""
-
-    t: float
-    id: int
-    data: bytes
-
-
-class BusObserver:
-    """One more participant on the bus, recording every frame with its receive time."""
-
-    def __init__(self, spec: str) -> None:
-        self.bus = open_bus(spec)
-        self.frames: list[Frame] = []
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, name="bus-observer", daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                m = self.bus.recv(0.05)
-            except (can.CanError, OSError):
-                return
-            if m is not None:
-                self.frames.append(Frame(time.monotonic(), m.arbitration_id, bytes(m.data)))
-
-    def since(self, t: float) -> list[Frame]:
-        return [f for f in list(self.frames) if f.t >= t]
-
-    def close(self) -> None:
-        self._stop.set()
-        self._t.join(2.0)
-        self.bus.shutdown()
 
 
 #: supervision limits for VMs that stall for tens of ms (>= 300 ms), real-time off (2 shared cores)

@@ -74,3 +74,13 @@ def test_schema_cli_prints_config_and_messages() -> None:
         assert name in doc["messages"]
     one = json.loads(_cli("schema", "Command").stdout)
     assert one["title"] == "Command"
+
+
+def test_an_unstable_sliding_mode_boundary_is_refused(tmp_path: Path) -> None:
+    f = tmp_path / "fast.toml"
+    f.write_text("[loop]\nrate_hz = 200.0\n[controller.smc]\nepsilon = 0.005\n")  # Ts / eps = 1: unstable
+    with pytest.raises(ConfigError) as err:
+        load_daemon_config(f)
+    assert "unstable at 200 Hz (Ts / eps = 1.00 > 0.5): use epsilon >= 0.01" in str(err.value)
+    f.write_text("[loop]\nrate_hz = 100.0\n[controller.smc]\nepsilon = 0.02\n")
+    assert load_daemon_config(f).controller.smc.epsilon == 0.02

@@ -57,6 +57,9 @@ def test_bring_up_to_inactive_and_status(stack: Stack) -> None:
     assert st["lifecycle"] == "inactive"
     assert st["faults"] == []
     assert st["counters"]["bringups"] == 1
+    ids = {i["node"]: i for i in st["config"]["identities"]}  # 0x1018 of every node, read at bring-up
+    assert sorted(ids) == [*DRIVE_NODE_IDS, 0x20]
+    assert ids[5]["serial"] == "0x59420005" and ids[0x20]["name"] == "youbot-sim pose sensor"
     # the master's own heartbeat is on the bus, as node 0x7F, operational
     hb = wait_until(lambda: [f for f in stack.observer.frames if f.id == 0x77F], 2, "master heartbeat")  # type: ignore[union-attr]
     assert hb[-1].data == b"\x05"
@@ -108,14 +111,17 @@ def test_estop_reaches_the_bus_as_quick_stop_within_one_cycle(stack: Stack) -> N
 
 
 def _fault_then_recover(
-    stack: Stack, fault: dict[str, object], reason: str, limit_s: float, floor_s: float = 0.0
+    stack: Stack, fault: dict[str, object], reason: str | tuple[str, ...], limit_s: float, floor_s: float = 0.0
 ) -> None:
-    """Inject while tracking; the fault must come with its reason and reach the bus as quick stops
-    no later than its limit plus one cycle (plus one VM stall), then clear + reset recovers."""
+    """Inject while tracking; the fault must come with its reason (one of them) and reach the bus as
+    quick stops no later than its limit plus one cycle (plus one VM stall), then clear + reset recovers."""
+    reasons = (reason,) if isinstance(reason, str) else reason
     stack.activate_and_track()
     t = stack.inject(**fault)  # type: ignore[arg-type]
     ev = stack.wait_event(
-        lambda e: e["kind"] == "fault" and reason in (e.get("reason") or ""), limit_s + 3, f"fault '{reason}'"
+        lambda e: e["kind"] == "fault" and any(r in (e.get("reason") or "") for r in reasons),
+        limit_s + 3,
+        f"fault {reasons}",
     )
     qs = wait_until(lambda: quick_stops(stack.observer.since(t)), 2, "quick-stop RPDOs after the fault")  # type: ignore[union-attr]
     dt = qs[0].t - t
@@ -135,7 +141,14 @@ def _fault_then_recover(
 
 
 def test_dead_drive_is_noticed_by_its_missing_pdos(stack: Stack) -> None:
-    _fault_then_recover(stack, {"fault": "kill_node", "node": 5}, "PDOs of node 5 missing", MISSING_LIMIT)
+    # a dead drive stops its PDOs and its heartbeat: on a stalling machine, 61 executed cycles can
+    # take longer than the 400 ms heartbeat limit, so either check may see it first
+    _fault_then_recover(
+        stack,
+        {"fault": "kill_node", "node": 5},
+        ("PDOs of node 5 missing", "heartbeat of node 5 lost"),
+        min(MISSING_LIMIT, 0.4),
+    )
 
 
 def test_heartbeat_loss_of_a_drive(stack_factory: type[Stack]) -> None:

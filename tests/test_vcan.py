@@ -49,7 +49,7 @@ DAEMON = {
         "enable_timeout_s": 5.0 if IN_VM else 1.0,
     },
     "supervision": {"pdo_missing_cycles": MISSING, "pose_fault_s": POSE_FAULT, "pose_hold_s": 0.5 if IN_VM else 0.05},
-    "controller.smc": {"epsilon": 0.1 if IN_VM else 0.005},  # the same loop gain per step: Ts G / eps
+    "controller.smc": {"epsilon": 0.2} if IN_VM else {},  # Ts / eps = 0.5 at 10 Hz: the stability limit
 }
 # in the VM the arm starts bent (well away from the candle singularity): an overrunning 10 Hz
 # loop is a poor controller, and this tier tests fault handling, not tracking quality
@@ -167,7 +167,7 @@ def test_circle_tracked_then_estop_then_reset_and_activate(vstack: Stack) -> Non
     assert len(lap) > 0.5 * 12.0 * RATE
     rms = math.sqrt(sum(sum(x * x for x in s["e"]) for s in lap) / len(lap))
     print(f"\ncircle over vcan0 at {RATE:g} Hz: RMS error {1e3 * rms:.1f} mm over {len(lap)} cycles")
-    assert rms < (0.05 if IN_VM else 0.01)
+    assert rms < (0.06 if IN_VM else 0.01)  # paper mode lags about atanh(v) eps / G
     tq = first_quick_stop([f for f in frames if f[0] >= t_estop])
     assert tq is not None and tq - t_estop <= PERIOD + MARGIN
     print(f"estop -> first quick stop {1e3 * (tq - t_estop):.0f} ms (one cycle: {1e3 * PERIOD:.0f} ms)")

@@ -241,6 +241,19 @@ class DaemonConfig(Section):
         """Ts, the cycle period in s."""
         return 1.0 / self.loop.rate_hz
 
+    @model_validator(mode="after")
+    def _stable_sliding_mode(self) -> DaemonConfig:
+        # With one cycle of command delay the linearised law of eqs. 27-28 is unstable once the
+        # per-step derivative gain Ts (1 m/s) / eps exceeds 0.55 at Table 1's largest gain
+        # (docs/control.md); 0.5 is the hard limit here, 0.25 the default's margin.
+        ratio = self.period / self.controller.smc.epsilon
+        if ratio > 0.5:
+            raise ValueError(
+                f"controller.smc.epsilon = {self.controller.smc.epsilon:g} m is unstable at {self.loop.rate_hz:g} Hz "
+                f"(Ts / eps = {ratio:.2f} > 0.5): use epsilon >= {2 * self.period:g}"
+            )
+        return self
+
 
 M = TypeVar("M", bound=BaseModel)
 

@@ -70,7 +70,7 @@ def run(spec: CircleRun, progress: Progress | None = None) -> dict[str, Any]:
         topo.start_daemon()
         topo.start_recorder(mcap)
         with ToolClient(spec.robot, [topo.z_daemon], timeout_s=5.0) as tool:
-            wait_until(lambda: _get(tool, "lifecycle") == "inactive", 60, "the daemon inactive")
+            wait_until(lambda: tool.status_field("lifecycle") == "inactive", 60, "the daemon inactive")
             stream = tool.stream([tool.keys.state, tool.keys.event, tool.keys.sim_truth], None)
             tool.command("activate")
             answer = tool.setpoint(circle)
@@ -135,10 +135,3 @@ def run(spec: CircleRun, progress: Progress | None = None) -> dict[str, Any]:
 
 def _can_frames(path: Path) -> int:
     return sum(1 for m in Recording(path).messages() if m.topic == "/can")
-
-
-def _get(tool: ToolClient, field_name: str) -> Any:
-    try:
-        return tool.status()[field_name]
-    except ToolError:
-        return None

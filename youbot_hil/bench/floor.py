@@ -13,8 +13,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -56,6 +59,32 @@ def run(rate: float, seconds: float, fifo: bool) -> dict[str, float | int | str]
         "cycles": n,
         "policy": policy,
     }
+
+
+class Beside:
+    """The floor as a process of its own, started now, its result read when it is done."""
+
+    def __init__(self, rate: float, seconds: float, out: Path, fifo: bool = False) -> None:
+        self.out = out
+        argv = [
+            sys.executable,
+            "-m",
+            "youbot_hil.bench.floor",
+            "--rate",
+            str(rate),
+            "--seconds",
+            str(seconds),
+            "--out",
+            str(out),
+        ]
+        self.proc = subprocess.Popen(argv + (["--fifo"] if fifo else []))
+        self.seconds = seconds
+
+    def result(self) -> dict[str, Any]:
+        """Wait for it; its statistics."""
+        self.proc.wait(self.seconds + 30)
+        doc: dict[str, Any] = json.loads(self.out.read_text())
+        return doc
 
 
 def main() -> None:

@@ -9,9 +9,6 @@ feedback latency, CPU and memory (start and end) per process, and the transport.
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -20,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from youbot_hil.bench import procstat
+from youbot_hil.bench.floor import Beside
 from youbot_hil.tools.client import ToolClient
 from youbot_hil.topology import Topology, wait_until
 
@@ -61,30 +59,16 @@ def run(
         if recorder:
             topo.start_recorder(tmp / "bench.mcap")
         with ToolClient("bench", [topo.z_daemon], timeout_s=5.0) as tool:
-            wait_until(lambda: _lifecycle(tool) == "inactive", 60, "the daemon inactive")
+            wait_until(lambda: tool.status_field("lifecycle") == "inactive", 60, "the daemon inactive")
             states: list[dict[str, Any]] = []
             timing: list[dict[str, Any]] = []
             tool.command("activate")
             tool.setpoint({"kind": "circle", "radius": 0.5, "height": 0.55, "laps": 1000, "duration": 20_000})
-            wait_until(lambda: _phase(tool) == "tracking", 60, "tracking")
+            wait_until(lambda: tool.status_field("phase") == "tracking", 60, "tracking")
             procs = {p.name: p for p in topo.procs}
             start = {n: procstat.sample(p.pid) for n, p in procs.items()}
             rss_series: dict[str, list[tuple[float, float]]] = {n: [] for n in procs}
-            floor_out = tmp / "floor.json"
-            floor = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "youbot_hil.bench.floor",
-                    "--rate",
-                    str(rate),
-                    "--seconds",
-                    str(seconds),
-                    "--out",
-                    str(floor_out),
-                ]
-                + (["--fifo"] if fifo else [])
-            )
+            floor = Beside(rate, seconds, tmp / "floor.json", fifo)
             t0 = time.monotonic()
             next_rss = t0
             keys = [tool.keys.state, tool.keys.timing]
@@ -98,8 +82,7 @@ def run(
                             rss_series[n].append((now - t0, s.rss_mb))
             wall = time.monotonic() - t0
             end = {n: procstat.sample(p.pid) for n, p in procs.items()}
-            floor.wait(seconds + 30)
-            fl = json.loads(floor_out.read_text())
+            fl = floor.result()
             status = tool.status()
     finally:
         topo.stop_all()
@@ -162,17 +145,3 @@ def _growth(series: list[tuple[float, float]]) -> float | None:
     first = [r for t, r in series if t <= 10.0]
     last = [r for t, r in series if t >= t_end - 10.0]
     return float(100.0 * (np.mean(last) - np.mean(first)) / np.mean(first))
-
-
-def _lifecycle(tool: ToolClient) -> str | None:
-    try:
-        return str(tool.status()["lifecycle"])
-    except Exception:
-        return None
-
-
-def _phase(tool: ToolClient) -> str | None:
-    try:
-        return str(tool.status()["phase"])
-    except Exception:
-        return None

@@ -12,44 +12,17 @@ from __future__ import annotations
 import json
 import random
 import tempfile
-import threading
 import time
 from bisect import bisect_left
 from pathlib import Path
 from typing import Any
 
-import can
 import numpy as np
 import zenoh
 
-from youbot_hil.hardware.bus import open_bus
+from youbot_hil.bench.bus_observer import BusObserver
 from youbot_hil.tools.client import ToolClient
 from youbot_hil.topology import Topology, wait_until
-
-
-class _Rpdos:
-    """Monotonic times of the first RPDO (drive 1) after every SYNC."""
-
-    def __init__(self, spec: str) -> None:
-        self.bus = open_bus(spec)
-        self.times: list[float] = []
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                m = self.bus.recv(0.05)
-            except (can.CanError, OSError):
-                return
-            if m is not None and m.arbitration_id == 0x201:
-                self.times.append(time.monotonic())
-
-    def close(self) -> None:
-        self._stop.set()
-        self._t.join(2.0)
-        self.bus.shutdown()
 
 
 def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Path | None = None) -> dict[str, Any]:
@@ -64,12 +37,12 @@ def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Pat
         topo.start_sim()
         topo.start_daemon()
         assert topo.bus is not None
-        rpdos = _Rpdos(topo.bus)
+        rpdos = BusObserver(topo.bus)
         try:
             with ToolClient("bench", [topo.z_daemon], timeout_s=5.0) as tool:
-                wait_until(lambda: _state(tool) == "inactive", 60, "the daemon inactive")
+                wait_until(lambda: tool.status_field("lifecycle") == "inactive", 60, "the daemon inactive")
                 tool.command("activate")
-                wait_until(lambda: _phase(tool) == "tracking", 60, "tracking")
+                wait_until(lambda: tool.status_field("phase") == "tracking", 60, "tracking")
                 states = tool.session.declare_subscriber(tool.keys.state, zenoh.handlers.RingChannel(1_000_000))
                 pub = tool.session.declare_publisher(
                     tool.keys.setpoint,
@@ -101,7 +74,7 @@ def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Pat
     first_cycle: dict[int, float] = {}
     for m in msgs:
         first_cycle.setdefault(m["setpoint_seq"], m["t"])
-    rp = rpdos.times
+    rp = [f.t for f in rpdos.frames if f.id == 0x201]  # drive 1: the first RPDO of a cycle
     for seq, t_put in puts.items():
         t_cycle = first_cycle.get(seq)
         if t_cycle is None:
@@ -129,17 +102,3 @@ def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Pat
         len(a) and p[0] <= period * 1e3 / 2 + 1.0 and p[1] <= period * 1e3 + 2.0 and out["telemetry_drop_pct"] == 0.0
     )
     return out
-
-
-def _state(tool: ToolClient) -> str | None:
-    try:
-        return str(tool.status()["lifecycle"])
-    except Exception:
-        return None
-
-
-def _phase(tool: ToolClient) -> str | None:
-    try:
-        return str(tool.status()["phase"])
-    except Exception:
-        return None

@@ -43,7 +43,7 @@ class FRENParams(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     width: tuple[float, float, float] = Field(
-        (0.005, 0.005, 0.003), description="a per axis (m): MF centres at -2a, -a, 0, a, 2a"
+        (0.02, 0.02, 0.01), description="a per axis (m): MF centres at -2a, -a, 0, a, 2a"
     )
     beta: tuple[tuple[float, ...], ...] = Field(TABLE1_BETA, description="beta per axis, NL..PL (Table 1)")
 

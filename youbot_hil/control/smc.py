@@ -33,7 +33,9 @@ class SMCParams(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     mode: Mode = Field("paper", description="paper: eq. 28 as printed; feedforward: nu += chi_d_dot")
-    epsilon: float = Field(0.005, gt=0.0, description="boundary layer of tanh(s / eps), eq. 28 (m)")
+    epsilon: float = Field(
+        0.02, gt=0.0, description="boundary layer of tanh(s / eps), eq. 28 (m); keep Ts x 1 m/s / eps <= 0.5"
+    )
     damping: float = Field(0.02, gt=0.0, description="delta of the damped pseudo-inverse, away from singularities")
     damping_max: float = Field(0.1, gt=0.0, description="delta at a singularity (smallest singular value 0)")
     singular_threshold: float = Field(

@@ -28,7 +28,10 @@ POSE_TPDOS: tuple[tuple[int, tuple[Entry, ...]], ...] = (
     (2, ((0x2100, 3), (0x2101, 0), (0x2102, 0))),
 )
 
-_CODES = {
+#: struct format code of each CANopen basic type a PDO can carry (both sides of the bus use it)
+STRUCT_CODES = {
+    odmod.BOOLEAN: "?",
+    odmod.REAL32: "f",
     odmod.INTEGER8: "b",
     odmod.INTEGER16: "h",
     odmod.INTEGER32: "i",
@@ -54,11 +57,11 @@ def _struct_for(od: odmod.ObjectDictionary, entries: tuple[Entry, ...]) -> struc
     for index, sub in entries:
         obj = od[index]
         var = obj if isinstance(obj, odmod.ODVariable) else obj[sub]
-        if var.data_type not in _CODES:
+        if var.data_type not in STRUCT_CODES:
             raise ValueError(f"0x{index:04X}:{sub} has a type a PDO of this plan cannot carry")
         if not var.pdo_mappable:
             raise ValueError(f"0x{index:04X}:{sub} is not PDO-mappable in the EDS")
-        fmt += _CODES[var.data_type]
+        fmt += STRUCT_CODES[var.data_type]
     return struct.Struct(fmt)
 
 

@@ -704,6 +704,17 @@ class ControlLoop:
                 "nodes": [*DRIVE_NODE_IDS, 0x20],
                 "node_heartbeat_timeout_ms": c.canopen.node_heartbeat_timeout_ms,
                 "drive_master_timeout_ms": c.canopen.drive_master_timeout_ms,
+                "identities": [
+                    {
+                        "node": n.node_id,
+                        "name": n.name,
+                        "vendor": f"0x{n.vendor:08X}",
+                        "product": f"0x{n.product:08X}",
+                        "revision": f"0x{n.revision:08X}",
+                        "serial": f"0x{n.serial:08X}",
+                    }
+                    for n in self.identities
+                ],
             },
             version=__version__,
         )

@@ -96,6 +96,13 @@ class ToolClient:
                 return doc
         raise ToolError(f"no answer on {key} within {self.timeout_s:g} s via {', '.join(self.connect)}")
 
+    def status_field(self, field: str, robot: str | None = None) -> Any:
+        """One field of the status, or None while no daemon answers (for waiting loops)."""
+        try:
+            return self.status(robot).get(field)
+        except ToolError:
+            return None
+
     # ------------------------------------------------------------------ sending
 
     def send(self, key: str, doc: dict[str, Any], model: str, priority: zenoh.Priority) -> Answer:
