@@ -2,6 +2,7 @@
 
 ``firmware-sim [--can BUS] [--config FILE] [--robot NAME]`` serves the bus;
 ``firmware-sim offline ...`` runs the controller against the model with no bus;
+``firmware-sim inject FAULT ...`` breaks a running emulator on purpose;
 ``firmware-sim bench ...`` measures the emulator against a minimal SYNC/RPDO driver.
 """
 
@@ -10,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import typing
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -100,6 +102,33 @@ def _serve(argv: Sequence[str]) -> int:
     return serve(cfg, with_zenoh=not a.no_zenoh)
 
 
+def _inject(argv: Sequence[str]) -> int:
+    from pydantic import ValidationError
+
+    from firmware_sim.config import EmulatorConfig
+    from firmware_sim.inject import InjectError, inject
+    from youbot_hil.messages import FaultName, SimFault
+
+    p = argparse.ArgumentParser(prog="firmware-sim inject", description="inject one fault into a running emulator")
+    p.add_argument("fault", choices=list(typing.get_args(FaultName)))
+    p.add_argument("--node", type=int, default=None, help="node ID (drives 1-9, pose sensor 32)")
+    p.add_argument("--value", type=float, default=None, help="probability, seconds, metres, scale or kg, by fault")
+    p.add_argument("--code", type=lambda s: int(s, 0), default=None, help="EMCY error code, e.g. 0x8611")
+    p.add_argument("--duration", type=float, default=None, help="seconds (default: until cleared)")
+    defaults = EmulatorConfig()
+    p.add_argument("--robot", default=defaults.robot)
+    p.add_argument("--connect", action="append", default=None, help="the emulator's Zenoh endpoint")
+    a = p.parse_args(argv)
+    try:
+        fault = SimFault(fault=a.fault, node=a.node, code=a.code, duration_s=a.duration, value=a.value)
+        ok, message = inject(fault, a.robot, a.connect or defaults.zenoh.listen)
+    except (ValidationError, InjectError) as err:
+        print(f"firmware-sim inject: {err}", file=sys.stderr)
+        return 2
+    print(("injected: " if ok else "rejected: ") + message, file=sys.stdout if ok else sys.stderr)
+    return 0 if ok else 1
+
+
 def _bench(argv: Sequence[str]) -> int:
     from firmware_sim.bench import main as bench_main
 
@@ -111,6 +140,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] == "offline":
         return _offline(args[1:])
+    if args and args[0] == "inject":
+        return _inject(args[1:])
     if args and args[0] == "bench":
         return _bench(args[1:])
     return _serve(args)

@@ -73,6 +73,7 @@ class FaultInjector:
         emu = self.emu
         kind = fault.fault
         undo: Callable[[], None] | None = None
+        duration = fault.duration_s  # when undo runs and "fault_ended" is published
         all_nodes = (*DRIVE_NODE_IDS, POSE_NODE_ID)
         if kind == "kill_node":
             node = emu.nodes[self._node(fault, all_nodes)]
@@ -98,13 +99,16 @@ class FaultInjector:
             desc = f"node {drive.id} encoder stuck"
             undo = lambda: drive.set_stuck_encoder(False)  # noqa: E731
         elif kind == "pose_dropout":
-            until = now + (fault.duration_s or self._value(fault))
-            emu.pose.dropout_until = until
-            desc = f"pose dropout for {until - now:.3f} s"
+            duration = fault.duration_s or self._value(fault)
+            emu.pose.dropout_until = now + duration
+            desc = f"pose dropout for {duration:.3f} s"
+            undo = lambda: None  # noqa: E731 - it ends by itself (a later dropout may extend it); publish the end
         elif kind == "pose_noise_spike":
+            duration = fault.duration_s or 0.1
             emu.pose.spike_m = self._value(fault)
-            emu.pose.spike_until = now + (fault.duration_s or 0.1)
-            desc = f"pose noise +{emu.pose.spike_m * 1e3:.2f} mm for {fault.duration_s or 0.1:.3f} s"
+            emu.pose.spike_until = now + duration
+            desc = f"pose noise +{emu.pose.spike_m * 1e3:.2f} mm for {duration:.3f} s"
+            undo = lambda: None  # noqa: E731 - it ends by itself, as a dropout does
         elif kind == "frame_loss":
             p = self._value(fault)
             if not 0.0 <= p <= 1.0:
@@ -141,9 +145,9 @@ class FaultInjector:
             desc = "all faults cleared"
         else:  # pragma: no cover - SimFault's Literal admits nothing else
             raise FaultError(f"unknown fault {kind}")
-        if undo is not None and fault.duration_s is not None:
+        if undo is not None and duration is not None:
             self._seq += 1
-            heapq.heappush(self._undo, (now + fault.duration_s, self._seq, undo, desc))
+            heapq.heappush(self._undo, (now + duration, self._seq, undo, desc))
         self.injected += 1
         detail = fault.model_dump(exclude_none=True)
         log.warning(

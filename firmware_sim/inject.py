@@ -1,0 +1,57 @@
+"""``firmware-sim inject``: put one SimFault on a running emulator and report what it did.
+
+The bench operator's way to break the simulated robot on purpose (the tests and the scenario files
+use the same ``…/sim/fault`` key). A Zenoh client session connects to the emulator's listener,
+checks its liveliness token, puts the fault and waits for the emulator's answer on ``…/sim/event``:
+``fault_injected`` (exit 0) or ``rejected`` with the reason (exit 1).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import zenoh
+
+from youbot_hil.messages import SimFault
+from youbot_hil.transport.keys import Keys
+from youbot_hil.transport.session import open_session, tool_config
+from youbot_hil.transport.zenoh_io import json_encoding
+
+
+class InjectError(RuntimeError):
+    """The emulator could not be reached or did not answer; str() is for the operator."""
+
+
+def inject(fault: SimFault, robot: str, connect: list[str], timeout_s: float = 3.0) -> tuple[bool, str]:
+    """Put fault; (injected, the emulator's description or reason)."""
+    keys = Keys(robot)
+    try:
+        session = open_session(tool_config(connect), listen=False)
+    except Exception:
+        raise InjectError(f"cannot reach {', '.join(connect)}: no emulator is listening there") from None
+    try:
+        replies = session.liveliness().get(f"{keys.sim}/alive", timeout=timeout_s)
+        if not any(r.ok is not None for r in replies):
+            raise InjectError(f"no emulator for robot {robot!r} at {', '.join(connect)}")
+        events = session.declare_subscriber(keys.sim_event, zenoh.handlers.RingChannel(256))
+        session.put(
+            keys.sim_fault,
+            fault.model_dump_json(exclude_none=True),
+            encoding=json_encoding("SimFault"),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            sample = events.try_recv()
+            if sample is None:
+                time.sleep(0.005)
+                continue
+            ev = json.loads(sample.payload.to_bytes())
+            if ev["reason"] == "rejected":
+                return False, str(ev["message"])
+            if ev["reason"] == "fault_injected" and ev["detail"].get("fault") == fault.fault:
+                return True, str(ev["message"])
+        raise InjectError(f"the emulator did not answer {keys.sim_fault} within {timeout_s:g} s")
+    finally:
+        session.close()
