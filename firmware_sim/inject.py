@@ -8,12 +8,12 @@ checks its liveliness token, puts the fault and waits for the emulator's answer 
 
 from __future__ import annotations
 
-import json
-import time
+from typing import Any
 
 import zenoh
 
 from youbot_hil.messages import SimFault
+from youbot_hil.tools.client import wait_for_event
 from youbot_hil.transport.keys import Keys
 from youbot_hil.transport.session import open_session, tool_config
 from youbot_hil.transport.zenoh_io import json_encoding
@@ -41,17 +41,14 @@ def inject(fault: SimFault, robot: str, connect: list[str], timeout_s: float = 3
             encoding=json_encoding("SimFault"),
             congestion_control=zenoh.CongestionControl.BLOCK,
         )
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            sample = events.try_recv()
-            if sample is None:
-                time.sleep(0.005)
-                continue
-            ev = json.loads(sample.payload.to_bytes())
-            if ev["reason"] == "rejected":
-                return False, str(ev["message"])
-            if ev["reason"] == "fault_injected" and ev["detail"].get("fault") == fault.fault:
-                return True, str(ev["message"])
+
+        def answer(e: dict[str, Any]) -> bool:
+            injected = e["reason"] == "fault_injected" and e["detail"]["fault"] == fault.fault
+            return bool(injected or e["reason"] == "rejected")
+
+        ev = wait_for_event(events, answer, timeout_s)
+        if ev is not None:
+            return ev["reason"] == "fault_injected", str(ev["message"])
         raise InjectError(f"the emulator did not answer {keys.sim_fault} within {timeout_s:g} s")
     finally:
         session.close()

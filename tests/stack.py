@@ -191,6 +191,13 @@ class Stack:
                 return json.loads(reply.ok.payload.to_bytes())  # type: ignore[no-any-return]
         raise AssertionError("no status reply")
 
+    def status_or_none(self, timeout: float = 3.0) -> dict[str, Any] | None:
+        """The status, or None while no daemon answers (for waiting loops)."""
+        try:
+            return self.status(timeout)
+        except AssertionError:
+            return None
+
     def activate_and_track(self, timeout: float = 20.0) -> None:
         """activate, then wait for the probe to finish (phase tracking)."""
         self.cmd("activate")

@@ -4,7 +4,7 @@ firmware-sim, youbot-hil run and youbot-hil record run on vcan0 and are driven w
 tools and fault injections; each scenario is checked from the MCAP recording (the raw CAN
 frames and the events in it), and reports the time from the fault to the first quick-stop
 frame on the bus against its configured limit. Runs natively where the kernel has vcan, else
-inside a VM (tests/vcan_tier.py); in the VM (YOUBOT_HIL_VM=1) the stack runs at 20 Hz with
+inside a VM (tests/vcan_tier.py); in the VM (YOUBOT_HIL_VM=1) the stack runs at 10 Hz with
 wide limits: TCG emulation is 10-35x slower and its timing means nothing (ENVIRONMENT.md).
 """
 
@@ -37,6 +37,7 @@ PERIOD = 1.0 / RATE
 HB_MS = 3000 if IN_VM else 400
 MISSING = 30 if IN_VM else 60
 POSE_FAULT = 5.0 if IN_VM else 0.5
+POSE_HOLD = 0.5 if IN_VM else 0.05
 MARGIN = 2.0 if IN_VM else 0.25  # one stall of the platform on top of a limit
 DAEMON = {
     "loop": {"rate_hz": RATE, "sched_fifo": False, "mlockall": False},
@@ -49,13 +50,16 @@ DAEMON = {
         "sdo_timeout_s": 2.0 if IN_VM else 0.5,
         "enable_timeout_s": 5.0 if IN_VM else 1.0,
     },
-    "supervision": {"pdo_missing_cycles": MISSING, "pose_fault_s": POSE_FAULT, "pose_hold_s": 0.5 if IN_VM else 0.05},
-    "controller.smc": {"epsilon": 0.2} if IN_VM else {},  # Ts / eps = 0.5 at 10 Hz: the stability limit
+    "supervision": {"pdo_missing_cycles": MISSING, "pose_fault_s": POSE_FAULT, "pose_hold_s": POSE_HOLD},
+    # Ts / eps = 0.5 at 10 Hz: the stability limit. At 10 Hz the paper's law lags by 0.1 m (its
+    # error is of the order of eps); the feedforward term keeps it at millimetres (docs/control.md).
+    "controller.smc": {"epsilon": 0.2, "mode": "feedforward"} if IN_VM else {},
 }
 # in the VM the arm starts bent (well away from the candle singularity): an overrunning 10 Hz
 # loop is a poor controller, and this tier tests fault handling, not tracking quality
 SIM = {"physics_hz": 100.0, "plant": {"initial_theta": [0.0, 0.35, 0.7, 0.5, 0.0]}} if IN_VM else {}
 STARTUP = 240.0 if IN_VM else 30.0
+TRACKING = 120.0 if IN_VM else 20.0  # activate -> the probe done
 
 
 def ip(*args: str) -> None:
@@ -84,6 +88,20 @@ def vstack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         st.close()
 
 
+@pytest.fixture(autouse=True)
+def from_inactive(vstack: Stack) -> Stack:
+    """Every scenario starts from inactive, whatever the one before left (a failure stays its own)."""
+    st = vstack
+    if st.daemon is None or st.daemon.popen.poll() is not None:
+        st.start_daemon(timeout=STARTUP)
+    st.inject("clear")
+    lifecycle = wait_until(st.status_or_none, STARTUP, "the daemon's status")["lifecycle"]
+    if lifecycle in ("fault", "active"):
+        st.cmd("reset" if lifecycle == "fault" else "deactivate")
+    wait_until(lambda: (s := st.status_or_none()) and s["lifecycle"] == "inactive", STARTUP, "lifecycle inactive")
+    return st
+
+
 def cli(st: Stack, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [
@@ -107,7 +125,9 @@ def recorded(st: Stack, since: float) -> tuple[list[tuple[float, int, bytes]], l
     time.sleep(1.2)  # the recorder closes a chunk every 0.5 s: what happened is on disk now
     frames, events = [], []
     for m in Recording(st.recording).messages():  # type: ignore[attr-defined]
-        t = m.log_time / 1e9
+        # frames: their bus timestamp (the kernel's, on the wall clock time.time() reads); the rest:
+        # when the recorder read them (its monotonic-based wall clock, which in a VM drifts from time.time())
+        t = (m.publish_time if m.topic == CAN_TOPIC else m.log_time) / 1e9
         if t < since:
             continue
         if m.topic == CAN_TOPIC:
@@ -127,8 +147,7 @@ def first_quick_stop(frames: list[tuple[float, int, bytes]]) -> float | None:
 
 def fault_scenario(st: Stack, fault: dict[str, Any], reason: str, limit: float) -> None:
     """Inject, check the fault and the time to quick stop from the recording, then clear and reset."""
-    if st.status()["lifecycle"] != "active":
-        st.activate_and_track(120 if IN_VM else 20)
+    st.activate_and_track(TRACKING)
     t0 = time.time()
     st.inject(**fault)
     ev = st.wait_event(
@@ -149,14 +168,15 @@ def fault_scenario(st: Stack, fault: dict[str, Any], reason: str, limit: float) 
 
 def test_circle_tracked_then_estop_then_reset_and_activate(vstack: Stack) -> None:
     st = vstack
-    st.activate_and_track(120 if IN_VM else 20)
+    st.activate_and_track(TRACKING)
     t_start = time.time()
     r = cli(st, "setpoint", "circle", "--laps", "1", "--duration", "20")
     assert r.returncode == 0, r.stderr
     time.sleep(28.0)  # the approach (4-6 s) and one lap
+    # the estop from this test's own session: the time the put left it is the time the command was
+    # given (a CLI process takes about 30 s just to start under TCG; test_zenoh covers the CLI's cmd)
     t_estop = time.time()
-    r = cli(st, "cmd", "estop")
-    assert r.returncode == 0, r.stderr
+    st.cmd("estop")
     st.wait_lifecycle("inactive", 10)
     frames, _ = recorded(st, t_start)
     states = [m.json() for m in Recording(st.recording).messages() if m.schema == "StateTelemetry"]  # type: ignore[attr-defined]
@@ -182,7 +202,7 @@ def test_circle_tracked_then_estop_then_reset_and_activate(vstack: Stack) -> Non
     print(f"estop -> first quick stop {1e3 * (tq - t_estop):.0f} ms (one cycle: {1e3 * PERIOD:.0f} ms)")
     assert cli(st, "cmd", "reset").returncode == 0
     st.wait_lifecycle("inactive", STARTUP)
-    st.activate_and_track(120 if IN_VM else 20)
+    st.activate_and_track(TRACKING)
 
 
 def test_drive_killed(vstack: Stack) -> None:
@@ -193,17 +213,17 @@ def test_drive_emcy(vstack: Stack) -> None:
     fault_scenario(vstack, {"fault": "emcy", "node": 7, "code": 0x8611}, "EMCY from node 7: 0x8611", PERIOD)
 
 
-def test_pose_sensor_silent_for_half_a_second(vstack: Stack) -> None:
+def test_pose_sensor_silent_then_back(vstack: Stack) -> None:
     st = vstack
-    if st.status()["lifecycle"] != "active":
-        st.activate_and_track(120 if IN_VM else 20)
+    st.activate_and_track(TRACKING)
     limit = min((MISSING + 1) * PERIOD, POSE_FAULT, HB_MS / 1000)
-    if limit < 0.5:  # the silence outlasts a limit: a fault, as for any other node
-        fault_scenario(st, {"fault": "frame_loss", "node": 0x20, "value": 1.0, "duration_s": 0.5}, "node 32", limit)
+    silence = 0.5 if not IN_VM else 3 * POSE_HOLD  # natively beyond the limits, in the VM within them
+    if limit < silence:  # the silence outlasts a limit: a fault, as for any other node
+        fault_scenario(st, {"fault": "frame_loss", "node": 0x20, "value": 1.0, "duration_s": silence}, "node 32", limit)
         return
     seen = st.event_seq()
     t0 = time.monotonic()
-    st.inject("frame_loss", node=0x20, value=1.0, duration_s=0.5)  # silent, heartbeat too, then back
+    st.inject("frame_loss", node=0x20, value=1.0, duration_s=silence)  # silent, heartbeat too, then back
     wait_until(lambda: any(s["phase"] == "holding" for s in st.states_since(t0)), 10, "holding while silent")
     time.sleep(3.0)
     assert st.status()["lifecycle"] == "active"
@@ -212,8 +232,7 @@ def test_pose_sensor_silent_for_half_a_second(vstack: Stack) -> None:
 
 def test_bus_down_for_a_second_then_up(vstack: Stack) -> None:
     st = vstack
-    if st.status()["lifecycle"] != "active":
-        st.activate_and_track(120 if IN_VM else 20)
+    st.activate_and_track(TRACKING)
     seen = st.event_seq()
     ip("link", "set", "vcan0", "down")
     try:
@@ -245,7 +264,7 @@ def test_transmit_queue_full_enobufs(vstack: Stack) -> None:
 
 def test_daemon_sigkilled_drives_stop_by_themselves_then_restart_is_inactive(vstack: Stack) -> None:
     st = vstack
-    st.activate_and_track(120 if IN_VM else 20)
+    st.activate_and_track(TRACKING)
     assert st.daemon is not None
     t0 = time.time()
     st.daemon.signal(9)

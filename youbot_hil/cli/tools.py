@@ -11,7 +11,9 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
+
+from youbot_hil.messages import CommandName, ControllerChoice
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -207,8 +209,8 @@ def register(sub: Any) -> None:
     sp.set_defaults(func=lambda a: _guard(_setpoint, a))
 
     cm = sub.add_parser("cmd", help="activate, deactivate, estop, reset, controller NAME")
-    cm.add_argument("command", choices=["activate", "deactivate", "estop", "reset", "controller"])
-    cm.add_argument("name", nargs="?", choices=["stkf", "broyden", "fixed"], help="with controller")
+    cm.add_argument("command", choices=get_args(CommandName))
+    cm.add_argument("name", nargs="?", choices=get_args(ControllerChoice), help="with controller")
     _common(cm)
     cm.set_defaults(func=lambda a: _guard(_cmd, a))
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import random
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -24,6 +24,22 @@ from youbot_hil.transport.session import open_session, tool_config
 from youbot_hil.transport.zenoh_io import json_encoding
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def wait_for_event(
+    events: zenoh.Subscriber[Any], match: Callable[[dict[str, Any]], bool], timeout_s: float
+) -> dict[str, Any] | None:
+    """The first event (JSON) from the events subscriber that matches, or None after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        sample = events.try_recv()
+        if sample is None:
+            time.sleep(0.005)
+            continue
+        ev: dict[str, Any] = json.loads(sample.payload.to_bytes())
+        if match(ev):
+            return ev
+    return None
 
 
 class ToolError(RuntimeError):
@@ -120,15 +136,9 @@ class ToolClient:
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 express=True,
             )
-            deadline = time.monotonic() + self.timeout_s
-            while time.monotonic() < deadline:
-                sample = events.try_recv()
-                if sample is None:
-                    time.sleep(0.005)
-                    continue
-                ev = json.loads(sample.payload.to_bytes())
-                if ev.get("detail", {}).get("seq") == seq:
-                    return Answer(ev["kind"] not in ("rejected", "fault"), ev["message"], ev.get("reason"), ev)
+            ev = wait_for_event(events, lambda e: (e.get("detail") or {}).get("seq") == seq, self.timeout_s)
+            if ev is not None:
+                return Answer(ev["kind"] not in ("rejected", "fault"), ev["message"], ev.get("reason"), ev)
         finally:
             events.undeclare()
         raise ToolError(f"the daemon did not answer {key} (seq {seq}) within {self.timeout_s:g} s")
