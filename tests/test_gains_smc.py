@@ -46,12 +46,13 @@ def test_fixed_gains_ignore_error() -> None:
 @given(errors, errors)
 @settings(max_examples=200, deadline=None)
 def test_nu_bounded_per_axis_in_paper_mode(e: list[float], e2: list[float]) -> None:
-    law = SlidingModeLaw(SMCParams(mode="paper"), np.full(8, 10.0))
+    params = SMCParams(mode="paper", epsilon=0.005)
+    law = SlidingModeLaw(params, np.full(8, 10.0))
     J = np.random.default_rng(0).normal(size=(3, 8))
     law.step(np.array(e), np.full(3, 1.25), J, np.zeros(3))
     law.step(np.array(e2), np.full(3, 1.25), J, np.zeros(3))
     assert np.all(np.abs(law.nu) <= 1.0)
-    assert np.allclose(law.nu, -np.tanh((np.array(e2) - np.array(e) + 1.25 * np.array(e2)) / 0.005))
+    assert np.allclose(law.nu, -np.tanh((np.array(e2) - np.array(e) + 1.25 * np.array(e2)) / params.epsilon))
 
 
 def test_pseudo_inverse_realises_nu_and_limits_keep_direction() -> None:
@@ -61,7 +62,7 @@ def test_pseudo_inverse_realises_nu_and_limits_keep_direction() -> None:
     om = law.step(np.array([0.001, -0.002, 0.0005]), np.ones(3), J, np.zeros(3)).copy()
     assert np.allclose(J @ om, law.nu, atol=1e-6)  # eq. 29: J J^+ nu = nu for full row rank
     limits = np.full(8, 0.05)
-    tight = SlidingModeLaw(SMCParams(damping=1e-4), limits)
+    tight = SlidingModeLaw(SMCParams(damping=1e-4, epsilon=0.005), limits)
     om2 = tight.step(np.array([0.001, -0.002, 0.0005]), np.ones(3), J, np.zeros(3)).copy()
     assert np.all(np.abs(om2) <= limits + 1e-12)
     assert tight.scale < 1.0

@@ -125,8 +125,8 @@ def recorded(st: Stack, since: float) -> tuple[list[tuple[float, int, bytes]], l
     time.sleep(1.2)  # the recorder closes a chunk every 0.5 s: what happened is on disk now
     frames, events = [], []
     for m in Recording(st.recording).messages():  # type: ignore[attr-defined]
-        # frames: their bus timestamp (the kernel's, on the wall clock time.time() reads); the rest:
-        # when the recorder read them (its monotonic-based wall clock, which in a VM drifts from time.time())
+        # frames: their bus timestamp (the kernel's, on the wall clock time.time() reads), not when the
+        # recorder, a loaded process, got round to reading them; the rest: when the recorder read them
         t = (m.publish_time if m.topic == CAN_TOPIC else m.log_time) / 1e9
         if t < since:
             continue
