@@ -58,11 +58,12 @@ def test_nu_bounded_per_axis_in_paper_mode(e: list[float], e2: list[float]) -> N
 def test_pseudo_inverse_realises_nu_and_limits_keep_direction() -> None:
     rng = np.random.default_rng(1)
     J = rng.normal(size=(3, 8))
-    law = SlidingModeLaw(SMCParams(damping=1e-4), np.full(8, 100.0))
+    params = SMCParams(damping=1e-4, epsilon=0.005)
+    law = SlidingModeLaw(params, np.full(8, 100.0))
     om = law.step(np.array([0.001, -0.002, 0.0005]), np.ones(3), J, np.zeros(3)).copy()
     assert np.allclose(J @ om, law.nu, atol=1e-6)  # eq. 29: J J^+ nu = nu for full row rank
     limits = np.full(8, 0.05)
-    tight = SlidingModeLaw(SMCParams(damping=1e-4, epsilon=0.005), limits)
+    tight = SlidingModeLaw(params, limits)
     om2 = tight.step(np.array([0.001, -0.002, 0.0005]), np.ones(3), J, np.zeros(3)).copy()
     assert np.all(np.abs(om2) <= limits + 1e-12)
     assert tight.scale < 1.0
