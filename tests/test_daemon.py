@@ -85,8 +85,8 @@ def test_circle_tracked_over_the_bus_close_to_offline(stack: Stack) -> None:
     err = np.array([s["e"] for s in lap2])
     rms_bus = float(np.sqrt(np.mean(np.sum(err**2, axis=1)))) * 1e3
     offline = run_offline(OfflineSpec(controller=ControllerParams(), circle=Circle(laps=laps, duration=duration)))
-    assert rms_bus < 3.0 * offline.metrics.rms_error_mm + 1.0, (rms_bus, offline.metrics.rms_error_mm)
-    assert rms_bus < 10.0
+    # over the bus as offline (which models the one-period command delay): within 30 % + 2 mm
+    assert rms_bus < 1.3 * offline.metrics.rms_error_mm + 2.0, (rms_bus, offline.metrics.rms_error_mm)
 
 
 def test_estop_reaches_the_bus_as_quick_stop_within_one_cycle(stack: Stack) -> None:

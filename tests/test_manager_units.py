@@ -41,9 +41,10 @@ def test_telemetry_payloads_validate_against_their_models() -> None:
     payload = state_json(3, 1.5, 1e9, "active", "tracking", "stkf", 7, 0.2, v3, v3, v3, v3, v3, v8, v8, 1.0, 2.0, 3.0)
     StateTelemetry.model_validate_json(payload)
     J = np.arange(24, dtype=float).reshape(3, 8)
-    est = estimator_json(3, 1.5, 1e9, "stkf", J, 1.2, 0.5, v3, (0.1, 0.9), False)
+    est = estimator_json(3, 1.5, 1e9, "stkf", J, 1.2, 0.5, v3, (0.1, 0.9), False, 2)
     assert EstimatorTelemetry.model_validate_json(est).J[2][7] == 23.0
-    nan = estimator_json(3, 1.5, 1e9, "broyden", J, 1.0, 0.0, v3, (float("nan"), float("nan")), True)
+    assert EstimatorTelemetry.model_validate_json(est).rejected == 2
+    nan = estimator_json(3, 1.5, 1e9, "broyden", J, 1.0, 0.0, v3, (float("nan"), float("nan")), True, 0)
     assert EstimatorTelemetry.model_validate_json(nan).hk_eig == (None, None)
     with pytest.raises(ValueError):  # a non-finite state is never put on the wire
         state_json(3, 1.5, 1e9, "active", "tracking", "stkf", 7, 0.2, v3 * np.nan, v3, v3, v3, v3, v8, v8, 1, 2, 3)

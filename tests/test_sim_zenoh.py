@@ -73,8 +73,8 @@ def test_ground_truth_is_published_and_bad_injections_are_rejected(stack_factory
 
 def test_the_inject_command_reports_what_the_emulator_did(stack_factory: type[Stack]) -> None:
     st = stack_factory()
-    st.connect()
     st.start_sim()
+    st.connect()  # after the emulator listens: connected at open, so no event is missed
 
     def inject(*args: str, robot: str = st.robot) -> subprocess.CompletedProcess[str]:
         return subprocess.run(

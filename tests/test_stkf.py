@@ -62,6 +62,48 @@ def test_tracks_a_jacobian_change_with_fading() -> None:
     assert _rel(f.J, J2) < 0.01
 
 
+def _glitch_damage(gate: float) -> tuple[float, float, int]:
+    """Converge, feed one inconsistent sample, go on: worst J error and trace P after it."""
+    J, rng = _linear_system(8)
+    f = STKF(STKFParams(nis_gate=gate))
+    for _ in range(1500):
+        w = rng.normal(size=8) * 0.2
+        f.update(w, J @ w + rng.normal(size=3) * 1e-3)
+    w = rng.normal(size=8) * 0.2
+    f.update(w, J @ w + np.array([2.0, -1.5, 1.0]))  # frames of two SYNCs mixed after a stall
+    worst_j, worst_p = 0.0, 0.0
+    for _ in range(40):
+        w = rng.normal(size=8) * 0.2
+        f.update(w, J @ w + rng.normal(size=3) * 1e-3)
+        worst_j, worst_p = max(worst_j, _rel(f.J, J)), max(worst_p, f.trace_p)
+    return worst_j, worst_p, f.rejected
+
+
+def test_outlier_gate_keeps_one_glitch_out_of_the_estimate() -> None:
+    """Why D9 exists: without the gate one glitch enters C (eq. 9), Q_k blows P up, J_hat jumps."""
+    gated_j, gated_p, rejected = _glitch_damage(STKFParams().nis_gate)
+    open_j, open_p, _ = _glitch_damage(1e300)
+    assert rejected == 1
+    assert gated_j < 0.01
+    assert open_j > 10 * gated_j
+    assert open_p > 10 * gated_p
+
+
+def test_outlier_gate_lets_a_persistent_change_through() -> None:
+    J, rng = _linear_system(9)
+    p = STKFParams()
+    f = STKF(p)
+    for _ in range(1500):
+        w = rng.normal(size=8) * 0.2
+        f.update(w, J @ w)
+    J2 = 3.0 * J  # far outside the gate: every sample of the new system is an "outlier" at first
+    for _ in range(600):
+        w = rng.normal(size=8) * 0.2
+        f.update(w, J2 @ w)
+    assert p.nis_persist - 1 <= f.rejected < 50
+    assert _rel(f.J, J2) < 0.01
+
+
 def test_covariance_symmetric_positive_definite_finite_over_1e5_steps() -> None:
     J, rng = _linear_system(5)
     f = STKF(STKFParams())

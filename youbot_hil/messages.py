@@ -132,6 +132,7 @@ class EstimatorTelemetry(Wire):
     innovation: Vec3
     hk_eig: tuple[float | None, float | None] = Field(description="eq. 25: eig(H K_F) min, max (in (0, 2))")
     frozen: bool
+    rejected: int = Field(0, description="samples the estimator refused as outliers (STKF D9) since its reset")
 
 
 class TimingTelemetry(Wire):

@@ -77,6 +77,7 @@ def estimator_json(
     innovation: Array,
     hk_eig: tuple[float, float],
     frozen: bool,
+    rejected: int,
 ) -> bytes:
     """EstimatorTelemetry."""
     return _dumps(
@@ -91,5 +92,6 @@ def estimator_json(
             "innovation": innovation.tolist(),
             "hk_eig": [_finite(hk_eig[0]), _finite(hk_eig[1])],
             "frozen": frozen,
+            "rejected": rejected,
         }
     ).encode()

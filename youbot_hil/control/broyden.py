@@ -36,6 +36,7 @@ class Broyden:
         self.lam = 1.0
         self.trace_p = 0.0
         self.frozen = True
+        self.rejected = 0
         self.hk_eig = (math.nan, math.nan)
         if J0 is not None:
             self.reset(J0)

@@ -27,6 +27,7 @@ class JacobianEstimator(Protocol):
     trace_p: float  #: trace of the error covariance (0.0 where not applicable)
     innovation: Array  #: v(k) = Delta chi / Ts - J_hat omega, shape (3,)
     frozen: bool  #: True when the last update was skipped for lack of excitation
+    rejected: int  #: samples refused as outliers since the last reset (0 where not applicable)
     hk_eig: tuple[float, float]  #: min and max eigenvalue of H K_F (eq. 25); NaN where not applicable
 
     def reset(self, J0: Array) -> None:

@@ -27,6 +27,7 @@ class Oracle:
         self.lam = 1.0
         self.trace_p = 0.0
         self.frozen = False
+        self.rejected = 0
         self.hk_eig = (math.nan, math.nan)
 
     def reset(self, J0: Array) -> None:

@@ -20,6 +20,13 @@ Deviations from the printed equations, each needed by a real estimator (docs/con
      took out (K S K^T), P never contracts, and from a poor J_hat(0) the gain can lock onto the
      last samples' directions: the estimate zig-zags and never converges (2 of 12 random systems
      in tests/test_stkf.py; all 12 converge with kappa = 0.5).
+  D9 outlier gate: a sample whose normalised innovation v^T S^-1 v exceeds nis_gate is not used
+     (J, P and the innovation windows untouched), unless nis_persist such samples came in a
+     row (then they are taken until one falls below the gate). Without it, one glitch (feedback
+     frames of two different SYNCs after a stall, a pose spike, the jump of a sudden link
+     change) enters C (eq. 9) for N steps, Q_k inflates P to the D7 ceiling, and the estimate
+     leaves the excited subspace: seen over the bus as a divergence. A real change persists
+     and is taken after nis_persist samples; the fading factor does the rest.
   Eq. 6 prints P(k+1) = [I - K H P] lambda + Q; the dimensionally consistent form (I - K H) P is used.
   Eq. 8 prints Q = K C K; the dimensionally consistent Q = K C K^T is used.
 """
@@ -53,10 +60,14 @@ class STKFParams(BaseModel):
     q_floor: float = Field(1e-7, ge=0.0, description="D4: added to the diagonal of P(k+1)")
     p_max_trace: float = Field(240.0, gt=0.0, description="D7: ceiling on trace P")
     q_weight: float = Field(0.5, gt=0.0, le=1.0, description="D8: kappa in Q_k = kappa K C K^T (paper: 1)")
+    nis_gate: float = Field(
+        100.0, gt=0.0, description="D9: refuse a sample with v^T S^-1 v above this (nominal p99.9 is about 2)"
+    )
+    nis_persist: int = Field(5, ge=1, description="D9: take the sample anyway when this many in a row exceed it")
 
 
 class STKF:
-    """Jacobian estimator of eqs. 4-13 with guards D1-D7; all buffers allocated once."""
+    """Jacobian estimator of eqs. 4-13 with guards D1-D9; all buffers allocated once."""
 
     name = "stkf"
 
@@ -87,6 +98,9 @@ class STKF:
         self.trace_p = 0.0
         self.frozen = True
         self.hk_eig = (math.nan, math.nan)
+        self.nis = 0.0  #: v^T S^-1 v of the last sample (D9)
+        self.rejected = 0  #: samples refused by the outlier gate since the last reset (D9)
+        self._over_gate = 0
         self.k = 0
         self.reset(J0 if J0 is not None else np.zeros((M_TASK, N_JOINT)))
 
@@ -104,6 +118,8 @@ class STKF:
         self.lam = 1.0
         self.trace_p = A_STATE * self.params.p0
         self.frozen = True
+        self.rejected = 0
+        self._over_gate = 0
 
     def update(self, omega: Array, y: Array) -> None:
         """One STKF step with omega(k) and y(k) = Delta chi / Ts (eqs. 5-13)."""
@@ -117,9 +133,17 @@ class STKF:
         np.matmul(self._P3, omega, out=PHt)  # P H^T, block by block (eq. 5)
         M = omega @ self._PHt3  # M_k = H P H^T (eq. 11)
         Sinv = spd3_inverse(M, self._Sinv, shift=r)  # S^-1 = (H P H^T + R)^-1 (D1, D6)
-        np.matmul(PHt, Sinv, out=K)  # K_F = P H^T S^-1 (eq. 6)
         v = self.innovation
         np.subtract(y, self.J @ omega, out=v)  # v(k) = Delta chi / Ts - H J_v (eq. 7)
+        self.nis = nis = float(v @ Sinv @ v)
+        if nis <= p.nis_gate:  # D9
+            self._over_gate = 0
+        else:
+            self._over_gate += 1
+            if self._over_gate < p.nis_persist:  # from the nis_persist-th in a row on, taken
+                self.rejected += 1
+                return
+        np.matmul(PHt, Sinv, out=K)  # K_F = P H^T S^-1 (eq. 6)
         vvT = np.multiply.outer(v, v, out=self._vvT)
         # C(k) = 1/N sum of the last N v v^T (eq. 9): a running sum over a ring of N
         i = self._cidx

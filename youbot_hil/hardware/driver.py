@@ -2,9 +2,12 @@
 
 The loop thread is the only reader of the bus: ``collect`` gathers one cycle's TPDOs (until
 all expected frames are in or the feedback deadline passes) and ``poll_until`` serves the
-time in between; both route the other frames (heartbeats, boot-ups, EMCY, SDO responses) to
-where they belong. Feedback lands in preallocated arrays through the precompiled codecs of
-hardware.pdo; encoder counts are unwrapped (int32) and converted to rad, the pose to m.
+time in between. ``sync`` first takes whatever is still queued, so that after a stall of the
+loop the frames of an earlier SYNC are never counted as answers to the new one (counted, they
+pair one cycle's pose with another's encoders: a sample no estimator survives). All three
+route the other frames (heartbeats, boot-ups, EMCY, SDO responses) to where they belong.
+Feedback lands in preallocated arrays through the precompiled codecs of hardware.pdo;
+encoder counts are unwrapped (int32) and converted to rad, the pose to m.
 Send and receive errors are classified into BusError reasons (bus down, queue full, hub
 connection lost, interface gone) for the supervisor.
 """
@@ -125,6 +128,7 @@ class YoubotCanDriver:
         self.pose_counter = 0
         self.pose_status = 0
         self.received = 0  # bit mask of this cycle's frames
+        self.syncs = 0  # SYNCs sent
         self.t_sync = 0.0
         self.t_last_frame = 0.0
         # feedback in SI
@@ -182,8 +186,11 @@ class YoubotCanDriver:
         self._send_msg(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False), f"send 0x{cob_id:03X}")
 
     def sync(self) -> None:
-        """Send SYNC and start a new cycle of feedback."""
+        """Take what is queued (late frames of earlier cycles), send SYNC, start a new cycle."""
+        while (msg := self._recv(0.0)) is not None:
+            self._dispatch(msg)
         self.received = 0
+        self.syncs += 1
         self.t_sync = time.monotonic()
         self._send_msg(self._sync_msg, "send SYNC")
 
@@ -210,15 +217,19 @@ class YoubotCanDriver:
             raise classify(err, "receive") from err
 
     def collect(self, deadline: float) -> bool:
-        """Receive until this cycle's frames are all in or the monotonic deadline passes."""
+        """Receive until this cycle's frames are all in or the monotonic deadline passes.
+
+        Past the deadline, frames already queued are still taken: when the loop itself was
+        late (descheduled), they arrived in time.
+        """
         mask = self.expected_mask
         while self.received & mask != mask:
             left = deadline - time.monotonic()
-            if left <= 0.0:
-                break
-            msg = self._recv(left)
+            msg = self._recv(max(left, 0.0))
             if msg is not None:
                 self._dispatch(msg)
+            elif left <= 0.0:
+                break
         complete = self.received & mask == mask
         self._convert()
         return complete

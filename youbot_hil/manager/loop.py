@@ -133,6 +133,7 @@ class ControlLoop:
         self._last_overrun_log = -math.inf
         self._overruns_unlogged = 0
         self._gap = True
+        self._pose_lag = -1  # (SYNCs sent - pose counter) mod 256 of the last sample used
         self._pending: Setpoint | None = None
         self._setpoint_at = 0.0
         self.traj: Trajectory | None = None
@@ -239,7 +240,7 @@ class ControlLoop:
                     verdict = self.supervisor.check(drv, now)
                     if verdict.fault is not None:
                         self._fault(verdict.fault)
-                self._odometry(complete)
+                self._odometry()
                 cw, target = self._commands(verdict, complete, now)
                 if self._bus_ok:
                     try:
@@ -521,6 +522,10 @@ class ControlLoop:
             ctrl.mark_gap()  # keep the last command this cycle; hold follows if it persists
             self._gap = True
             return self._omega
+        lag = (drv.syncs - drv.pose_counter) & 0xFF  # SYNCs the pose counter trails ours by
+        if lag != self._pose_lag:  # feedback and SYNCs paired up differently: not one period
+            self._pose_lag = lag
+            self._gap = True
         if self._gap:  # no delta over a full period yet: the next one will have it
             self._gap = False
             ctrl.mark_gap()
@@ -549,9 +554,9 @@ class ControlLoop:
         self._omega[...] = ctrl.step(drv.chi, omega_meas, self._chi_d, self._chi_d_dot)
         return self._omega
 
-    def _odometry(self, complete: bool) -> None:
-        if complete:
-            self.odometry.update(self.driver.delta[:4])
+    def _odometry(self) -> None:
+        # every cycle, complete or not: a lost frame's motion shows up in the next delta
+        self.odometry.update(self.driver.delta[:4])
         self._q[:3] = self.odometry.pose
         self._q[3:] = self.driver.angle[4:]
 
@@ -624,6 +629,7 @@ class ControlLoop:
                     est.innovation,
                     est.hk_eig,
                     est.frozen,
+                    est.rejected,
                 )
             )
         if k % tel.timing_decimation == 0:
