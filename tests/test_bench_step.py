@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
+import pytest
+
 from youbot_hil.bench import step
+from youbot_hil.control.controller import ControllerParams, TaskSpaceController
 
 
 def test_bench_step_reports_and_does_not_grow_memory() -> None:
@@ -11,3 +15,16 @@ def test_bench_step_reports_and_does_not_grow_memory() -> None:
         assert key in r
     assert r["median_us"] > 0 and r["reference_median_us"] > 0
     assert r["alloc_growth_bytes"] == 0
+
+
+def test_the_allocation_check_sees_a_step_that_keeps_memory(monkeypatch: pytest.MonkeyPatch) -> None:
+    kept: list[np.ndarray] = []
+    plain = TaskSpaceController.step
+
+    def leaky(self: TaskSpaceController, *args: np.ndarray) -> np.ndarray:
+        kept.append(np.zeros(4))  # 32 bytes of data a step never gives back
+        return plain(self, *args)
+
+    monkeypatch.setattr(TaskSpaceController, "step", leaky)
+    J, x = step._inputs(step.ALLOC_STEPS, 0)
+    assert step.allocation_growth(ControllerParams(), J, x, where=__file__) >= 1500 * 32

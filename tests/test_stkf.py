@@ -153,7 +153,7 @@ def test_eq25_condition_reported_inside_0_2() -> None:
 
 def test_lambda_capped() -> None:
     J, rng = _linear_system(8)
-    f = STKF(STKFParams(lambda_max=1.3))
+    f = STKF(STKFParams(lambda_max=1.3, nis_gate=1e300))  # D3 alone: no outlier gate
     for _ in range(200):
         w = rng.normal(size=8) * 0.2
         f.update(w, J @ w + rng.normal(size=3) * 10.0)  # wild innovations
@@ -177,6 +177,10 @@ def test_fast_step_equals_line_by_line_reference() -> None:
     for k in range(3000):
         w = rng.normal(size=8) * 0.1 if k % 400 < 300 else np.zeros(8)
         new = chi + J_true @ w * 0.005 + rng.normal(size=3) * 1e-5
+        if k in (1000, 2000):  # a pose spike of one sample: two outliers for D9, in and out
+            new = new + 0.01
+        if k in (1001, 2001):
+            new = new - 0.01
         d = np.array([np.sin(k * 0.01), np.cos(k * 0.01), 0.5]) * 0.01
         a = fast.step(new, w, d, np.zeros(3)).copy()
         b = ref.step(new, chi, w, d, np.zeros(3), 0.005)
@@ -184,3 +188,4 @@ def test_fast_step_equals_line_by_line_reference() -> None:
         chi = new
     assert worst < 1e-9
     assert np.allclose(fast.estimator.J, ref.Jv.reshape(3, 8), atol=1e-9)
+    assert fast.estimator.rejected == 4  # both spikes, in and out, were refused by both

@@ -3,7 +3,7 @@
 It forms H(k) with a Kronecker product, inverts with numpy.linalg, keeps full matrices for V,
 Q and the windows, and evaluates all five memberships: the equations as one would first type
 them. It is the baseline of ``youbot-hil bench step`` and, because it applies the same guards
-(D1-D8) in the same order, the tests check the fast implementation against it number for number.
+(D1-D9) in the same order, the tests check the fast implementation against it number for number.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ class ReferenceStep:
         self.P = params.stkf.p0 * np.eye(24)
         self.window: deque[Array] = deque(maxlen=params.stkf.window)
         self.V = np.zeros((3, 3))
+        self.over_gate = 0
         self.k = 0
         self.e_prev: Array | None = None
         w = np.asarray(params.fren.width, dtype=float)
@@ -36,15 +37,21 @@ class ReferenceStep:
         self.omega_max = np.asarray(params.omega_max, dtype=float)
 
     def stkf(self, omega: Array, y: Array) -> None:
-        """Eqs. 5-13 with D1-D8."""
+        """Eqs. 5-13 with D1-D9."""
         p = self.p.stkf
         if np.linalg.norm(omega) < p.omega_min:
             return
         H = np.kron(np.eye(3), omega.reshape(1, 8))  # eq. 5
         R = p.r_floor * np.eye(3)
         M = H @ self.P @ H.T  # eq. 11
-        K = self.P @ H.T @ np.linalg.inv(M + R)  # eq. 6
         v = y - H @ self.Jv  # eq. 7
+        if v @ np.linalg.inv(M + R) @ v <= p.nis_gate:  # D9
+            self.over_gate = 0
+        else:
+            self.over_gate += 1
+            if self.over_gate < p.nis_persist:
+                return
+        K = self.P @ H.T @ np.linalg.inv(M + R)  # eq. 6
         self.window.append(np.outer(v, v))
         C = sum(self.window) / len(self.window)  # eq. 9
         Q = p.q_weight * K @ C @ K.T  # eq. 8

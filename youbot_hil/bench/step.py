@@ -9,6 +9,7 @@ pass under tracemalloc checks that steps do not allocate memory that stays.
 from __future__ import annotations
 
 import gc
+import itertools
 import time
 import tracemalloc
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ from youbot_hil.bench.reference_step import ReferenceStep
 from youbot_hil.control.controller import ControllerParams, TaskSpaceController
 
 TS = 0.005
+ALLOC_STEPS = 5000  #: steps the allocation check runs: a warm-up and three windows
 
 
 @dataclass
@@ -77,7 +79,7 @@ def run(steps: int = 20_000, block: int = 500, seed: int = 0) -> dict[str, Any]:
             gc.enable()
     f = np.asarray(fast_ns[100:]) / 1e3
     r = np.asarray(ref_ns[100:]) / 1e3
-    growth = _allocation_growth(params, J0, x)
+    growth = allocation_growth(params, J0, _inputs(ALLOC_STEPS, seed)[1])
     median = float(np.median(f))
     ref_median = float(np.median(r))
     return {
@@ -96,18 +98,24 @@ def run(steps: int = 20_000, block: int = 500, seed: int = 0) -> dict[str, Any]:
     }
 
 
-def _allocation_growth(params: ControllerParams, J0: np.ndarray, x: _Inputs) -> int:
-    """Growth of memory held by the control code between two equal windows of steps.
+def allocation_growth(
+    params: ControllerParams, J0: np.ndarray, x: _Inputs, where: str = "*/youbot_hil/control/*"
+) -> int:
+    """Growth of memory held by the control code between equal windows of steps.
 
-    Only allocations made from youbot_hil/control count, so the measurement's own objects do
-    not; comparing two windows cancels the constant set of live scalars a step replaces.
+    Only allocations made from ``where`` (the control package) count, so the measurement's own
+    objects do not; comparing windows cancels the constant set of live scalars a step replaces. CPython's
+    float free list keeps a freed float's block (and its allocation site) alive, so one window
+    may show a float more than the last: a leak grows in every window, so the smaller of two
+    consecutive growths is reported.
     """
     c = _fast(params, J0)
-    n = len(x.chi)
-    only_control = [tracemalloc.Filter(True, "*/youbot_hil/control/*")]
+    if len(x.chi) < ALLOC_STEPS:
+        raise ValueError(f"the allocation check needs {ALLOC_STEPS} steps of input")
+    only_control = [tracemalloc.Filter(True, where)]
 
     def steps(a: int, b: int) -> tracemalloc.Snapshot:
-        for k in range(a, min(b, n)):
+        for k in range(a, b):
             c.step(x.chi[k], x.omega[k], x.chi_d[k], x.chi_d_dot[k])
         gc.collect()
         return tracemalloc.take_snapshot().filter_traces(only_control)
@@ -115,8 +123,8 @@ def _allocation_growth(params: ControllerParams, J0: np.ndarray, x: _Inputs) -> 
     tracemalloc.start()
     try:
         steps(0, 500)
-        first = steps(500, 3000)
-        second = steps(3000, 5500)
+        windows = [steps(500 + i * 1500, 2000 + i * 1500) for i in range(3)]
     finally:
         tracemalloc.stop()
-    return max(0, sum(s.size_diff for s in second.compare_to(first, "filename")))
+    growth = [sum(s.size_diff for s in b.compare_to(a, "filename")) for a, b in itertools.pairwise(windows)]
+    return max(0, min(growth))
