@@ -168,7 +168,9 @@ def generate(results: Path, docs: Path) -> Path:
         out.append(
             "Each run: emulator, daemon (and recorder) as processes, and a floor process sleeping to the same "
             "absolute deadlines. Goal at 200 Hz: jitter ratio p50 and p99 <= 1.5, no overrun the floor did not "
-            "see, 0 lost PDOs.\n\n"
+            "see, 0 lost PDOs. *Missed*: node-cycles whose TPDOs were not all in by the feedback "
+            "deadline (the platform stalled the emulator or the daemon); *lost*: TPDOs that never came (2 per "
+            "node and SYNC, less those received whenever they came).\n\n"
         )
         out.append(
             _table(
@@ -187,6 +189,7 @@ def generate(results: Path, docs: Path) -> Path:
                     ("jitter_ratio_p99", "ratio p99"),
                     ("overruns", "overruns"),
                     ("floor_overruns", "floor overruns"),
+                    ("missed_pdos", "missed PDOs"),
                     ("lost_pdos", "lost PDOs"),
                     ("feedback_latency_p50_us", "feedback p50 (us)"),
                     ("compute_p50_us", "compute p50 (us)"),

@@ -18,6 +18,7 @@ from youbot_hil.config import DaemonConfig, load_daemon_config
 from youbot_hil.hardware.driver import YoubotCanDriver
 from youbot_hil.hardware.pdo import DRIVE_TPDOS, POSE_TPDOS, PdoCodec, tpdo_codec
 from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, POSE_NODE_ID
+from youbot_hil.manager.supervisor import Supervisor
 
 PAST = -1.0  # a feedback deadline that has already passed
 
@@ -114,3 +115,32 @@ def test_a_lost_frame_s_motion_shows_in_the_next_delta(rig: tuple[YoubotCanDrive
             assert drv.delta[1] == pytest.approx(1000 / drv.tpr[1])
     assert drv.delta[0] == pytest.approx(2000 / drv.tpr[0])
     assert drv.delta[1] == pytest.approx(1000 / drv.tpr[1])
+
+
+def test_a_missed_deadline_is_told_apart_from_a_lost_frame(rig: tuple[YoubotCanDriver, Nodes]) -> None:
+    """Missed: not in by the deadline (node-cycles). Lost: never came, late ones count when they come."""
+    drv, nodes = rig
+    sup = Supervisor(drv.cfg.supervision, drv.cfg.canopen)
+    sup.arm(time.monotonic())
+    drive1, drive2 = DRIVE_NODE_IDS[:2]
+
+    def cycle(on_time: bool = True, late: bool = False, lose_first: bool = False) -> None:
+        drv.sync()
+        if on_time:
+            nodes.answer(position=0, counter=drv.syncs, lose_first=lose_first)
+        drv.collect(time.monotonic() + (1.0 if on_time and not lose_first else 0.02))
+        sup.check(drv, time.monotonic())
+        if late:  # after the deadline, before the next SYNC
+            nodes.answer(position=0, counter=drv.syncs)
+            time.sleep(0.01)
+
+    cycle()
+    cycle(on_time=False, late=True)  # every node late
+    cycle(lose_first=True)  # drive 1's first TPDO lost
+    cycle()
+    assert sup.missed_frames[drive1] == 2 and sup.missed_frames[drive2] == 1
+    assert sup.lost_frames[drive1] == 1 and sup.lost_frames[drive2] == 0 and sup.lost_frames[POSE_NODE_ID] == 0
+    cycle(on_time=False)  # nobody answers, and this cycle is not over: pending, not yet lost
+    assert sup.lost_frames[drive2] == 0
+    cycle()
+    assert sup.lost_frames[drive2] == 2 and sup.lost_frames[drive1] == 3

@@ -151,7 +151,10 @@ class TimingTelemetry(Wire):
     feedback_latency_us: float
     overruns: int
     skipped_periods: int
-    missed_frames: dict[str, int]
+    missed_frames: dict[str, int] = Field(description="node -> cycles its TPDOs missed the feedback deadline")
+    lost_frames: dict[str, int] = Field(
+        default_factory=dict, description="node -> TPDOs that never came (2 per SYNC less those received)"
+    )
     tx_errors: int
 
 

@@ -3,7 +3,7 @@
 Emulator, daemon and (optionally) recorder run as separate processes, and beside them, in the
 same run, the floor process (bench.floor) sleeps to the same absolute deadlines. The daemon
 runs the paper's circle; every cycle's lateness, compute time and feedback latency come from
-its state telemetry. Reported: jitter percentiles of both, their ratios, overruns, lost PDOs,
+its state telemetry. Reported: jitter percentiles of both, their ratios, overruns, missed and lost PDOs,
 feedback latency, CPU and memory (start and end) per process, and the transport.
 """
 
@@ -109,7 +109,8 @@ def run(
             "skipped_periods": int(status["counters"]["skipped_periods"]),
             "floor_overruns": int(fl["overruns"]),
             "floor_skipped_periods": int(fl["skipped_periods"]),
-            "lost_pdos": int(sum(last_timing.get("missed_frames", {}).values())),
+            "missed_pdos": int(sum(last_timing.get("missed_frames", {}).values())),  # node-cycles past the deadline
+            "lost_pdos": int(sum(last_timing.get("lost_frames", {}).values())),  # TPDOs that never came
             "feedback_latency_p50_us": float(np.median([s["latency_us"] for s in tracked if s["latency_us"] > 0]))
             if tracked
             else 0.0,

@@ -120,6 +120,8 @@ def _watch(a: argparse.Namespace) -> int:
             )
             t.add_row("compute / feedback (us)", f"{tm['compute_us']:.0f} / {tm['feedback_latency_us']:.0f}")
             t.add_row("overruns / skipped", f"{tm['overruns']} / {tm['skipped_periods']}")
+            missed, lost = sum(tm["missed_frames"].values()), sum(tm.get("lost_frames", {}).values())
+            t.add_row("PDOs past deadline / lost", f"{missed} / {lost}")
         for e in events[-5:]:
             t.add_row("event", e)
         return t

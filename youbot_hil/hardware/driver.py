@@ -128,6 +128,8 @@ class YoubotCanDriver:
         self.pose_counter = 0
         self.pose_status = 0
         self.received = 0  # bit mask of this cycle's frames
+        self._tpdo_rx = [0] * (N_DRIVES + 1)  # TPDOs received per node (drives in order, then pose)
+        self._node_index = {nid: i for i, nid in enumerate((*DRIVE_NODE_IDS, POSE_NODE_ID))}
         self.syncs = 0  # SYNCs sent
         self.t_sync = 0.0
         self.t_last_frame = 0.0
@@ -265,6 +267,7 @@ class YoubotCanDriver:
             else:
                 self.pose_raw[2], self.pose_counter, self.pose_status = fmt.unpack_from(data)
             self.received |= 1 << bit
+            self._tpdo_rx[index >> 1] += 1  # slots 2i, 2i + 1 are node i's
             self.t_last_frame = time.monotonic()
             return
         if msg.is_error_frame:
@@ -312,6 +315,14 @@ class YoubotCanDriver:
         """Both TPDOs of the node arrived this cycle."""
         bits = self._node_bits[node_id]
         return self.received & bits == bits
+
+    def node_pending(self, node_id: int) -> int:
+        """How many of the node's TPDOs of this cycle are not in (yet)."""
+        return (self._node_bits[node_id] & ~self.received).bit_count()
+
+    def tpdos_received(self, node_id: int) -> int:
+        """TPDOs received from the node since the driver was made, whenever they came."""
+        return self._tpdo_rx[self._node_index[node_id]]
 
     @property
     def pose_valid(self) -> bool:

@@ -36,7 +36,10 @@ class Supervisor:
         self.cfg = cfg
         self.hb_timeout_s = canopen.node_heartbeat_timeout_ms / 1000.0
         self.missing = dict.fromkeys(NODES, 0)
-        self.missed_frames = dict.fromkeys(NODES, 0)
+        self.missed_frames = dict.fromkeys(NODES, 0)  # node-cycles past the feedback deadline
+        self.lost_frames = dict.fromkeys(NODES, 0)  # TPDOs that never came (2 per node and SYNC)
+        self._lost_before = dict.fromkeys(NODES, 0)  # lost_frames of earlier armed periods
+        self._since: tuple[int, dict[int, int]] | None = None  # (SYNCs, TPDOs per node) at the first check
         self.armed_at = 0.0
         self.pose_stale_since: float | None = None
         self._last_counter: int | None = None
@@ -47,6 +50,8 @@ class Supervisor:
         self.armed_at = now
         for nid in NODES:
             self.missing[nid] = 0
+        self._lost_before = dict(self.lost_frames)  # SYNCs of a bring-up expect no TPDOs: not counted
+        self._since = None
         self.pose_stale_since = None
         self._last_counter = None
 
@@ -68,6 +73,7 @@ class Supervisor:
             state = drv.heartbeat_state.get(nid, NmtState.OPERATIONAL)
             if state != NmtState.OPERATIONAL and drv.heartbeat_t.get(nid, 0.0) >= self.armed_at:
                 v.fault = v.fault or f"node {nid} left Operational (NMT state 0x{state:02X})"
+            self.lost_frames[nid] = self._lost_before[nid] + self._lost(drv, nid)
             if drv.node_received(nid):
                 self.missing[nid] = 0
             else:
@@ -100,3 +106,12 @@ class Supervisor:
                 )
         v.pose_fresh = fresh
         return v
+
+    def _lost(self, drv: YoubotCanDriver, nid: int) -> int:
+        """TPDOs of the node that never came since the first check after arming: 2 per SYNC, less
+        those received and those of this cycle still pending (a late one counts when it comes)."""
+        if self._since is None:  # as if this cycle's 2 per node were expected and all came
+            self._since = (drv.syncs - 1, {n: drv.tpdos_received(n) + drv.node_pending(n) - 2 for n in NODES})
+        syncs0, rx0 = self._since
+        expected = 2 * (drv.syncs - syncs0)
+        return max(0, expected - (drv.tpdos_received(nid) - rx0[nid]) - drv.node_pending(nid))
