@@ -135,7 +135,10 @@ class STKF:
         Sinv = spd3_inverse(M, self._Sinv, shift=r)  # S^-1 = (H P H^T + R)^-1 (D1, D6)
         v = self.innovation
         np.subtract(y, self.J @ omega, out=v)  # v(k) = Delta chi / Ts - H J_v (eq. 7)
-        self.nis = nis = float(v @ Sinv @ v)
+        # v^T S^-1 v on Python floats: at 3x3 that is a third of the time of two numpy calls
+        a, b, c = v.tolist()
+        (s00, s01, s02), (_, s11, s12), (_, _, s22) = Sinv.tolist()
+        self.nis = nis = a * (s00 * a + 2.0 * (s01 * b + s02 * c)) + b * (s11 * b + 2.0 * s12 * c) + c * s22 * c
         if nis <= p.nis_gate:  # D9
             self._over_gate = 0
         else:
