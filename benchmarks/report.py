@@ -210,7 +210,13 @@ def generate(results: Path, docs: Path) -> Path:
         names = sorted({n for r in runs for n in r["processes"]})
         out.append(_table(cpu_rows, [("run", "run")] + [(n, n) for n in names]))
         if "highest_rate_that_holds" in res:
-            out.append(f"\nHighest rate that holds the goal: **{_f(res['highest_rate_that_holds'])} Hz**.\n")
+            bus_hz = (1e6 - HEARTBEAT_BITS_PER_S) / BITS_PER_CYCLE
+            out.append(
+                f"\nHighest rate tried (250, 300, 333 Hz) at which the software holds the jitter and PDO goals: "
+                f"**{_f(res['highest_rate_that_holds'])} Hz**. The socketcand hub does not enforce bit timing; "
+                f"a 1 Mbit/s bus with this PDO plan is full at {bus_hz:.0f} Hz (below), so the system's "
+                f"ceiling is the bus's.\n"
+            )
         if res.get("ten_minutes"):
             g = res["ten_minutes"]["processes"]
             out.append(
@@ -292,6 +298,17 @@ def generate(results: Path, docs: Path) -> Path:
                 ],
             )
         )
+        fits = doc["result"].get("fits")
+        if fits:
+            most = max(r["robots"] for r in doc["result"]["runs"])
+            out.append(
+                "\nGoal per robot: jitter ratio p50 and p99 <= 1.5 against the floor. Most robots in a run that held: "
+                + ", ".join(
+                    f"**{n}{' (the most tried)' if n == most else ''}** at {float(rate):g} Hz"
+                    for rate, n in fits.items()
+                )
+                + " (each run once: on these machines one stall can break a single run's p99).\n"
+            )
         out.append("\nSee [scaling.md](scaling.md) for what a fleet across many machines needs.\n")
     else:
         out.append("Not measured yet.\n")

@@ -85,14 +85,14 @@ def _loop_matrix(quick: bool) -> dict[str, Any]:
 def _scale(quick: bool) -> dict[str, Any]:
     if quick:
         return {"runs": [scale.run(1, 200.0, 10.0), scale.run(2, 200.0, 10.0)]}
-    runs = []
-    for rate in (100.0, 200.0):
-        for n in (1, 2, 3, 4):
-            r = scale.run(n, rate, 30.0)
-            runs.append(r)
-            if not r["holds"]:
-                break
-    return {"runs": runs}
+    # every count at both rates: one noisy run must not end the search (a VM stall can break the
+    # p99 of a single robot), so "fits" is the most robots of a run that held
+    runs = [scale.run(n, rate, 30.0) for rate in (100.0, 200.0) for n in (1, 2, 3, 4)]
+    fits = {
+        str(rate): max((r["robots"] for r in runs if r["rate_hz"] == rate and r["holds"]), default=0)
+        for rate in (100.0, 200.0)
+    }
+    return {"runs": runs, "fits": fits}
 
 
 def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
