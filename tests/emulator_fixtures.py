@@ -1,14 +1,17 @@
 """Shared fixtures of the emulator tests: the emulator in a thread and an independent canopen master.
 
-The emulator runs its one loop in a thread of its own on a python-can ``virtual`` bus (in-process, a
-fresh channel per rig). The master is written with the ``canopen`` library only (never the project's
-driver): a ``canopen.Network`` on the same channel, with ``RemoteNode``/``BaseNode402`` objects made
-from the EDS files. The rig's log records every frame the master's bus receives with the time it was
-sent (python-can's virtual bus stamps each frame with ``time.time()`` when it is sent), which is how the
-tests observe the bus rather than the emulator's insides. The log is the first listener of the master's
-notifier, so a frame that canopen has acted on (an SDO reply, say) is already in the log: a mark taken
-after a canopen call never lands before that call's frames. A second test participant sends raw frames
-(malformed ones, the master's heartbeat); the master's bus receives those too, so they are in the log.
+The emulator runs its one loop in a thread of its own, on one of the transports ``firmware-sim``
+serves: a python-can ``virtual`` bus (in-process, a fresh channel per rig), the socketcand hub on a
+free loopback port (the master and the raw sender are its TCP clients), or SocketCAN ``vcan0`` (the
+vcan tier). The master is written with the ``canopen`` library only (never the project's driver):
+a ``canopen.Network`` on the same bus, with ``RemoteNode``/``BaseNode402`` objects made from the
+EDS files. The rig's log records every frame the master's bus receives with its bus timestamp
+(python-can's virtual bus stamps a frame with ``time.time()`` when it is sent, the hub when it
+forwards it, the kernel when vcan0 delivers it), which is how the tests observe the bus rather than
+the emulator's insides. The log is the first listener of the master's notifier, so a frame that
+canopen has acted on (an SDO reply, say) is already in the log: a mark taken after a canopen call
+never lands before that call's frames. A second test participant sends raw frames (malformed ones,
+the master's heartbeat); the master's bus receives those too, so they are in the log.
 
 Waits are liveness guards (a condition must become true within ``LIVENESS_S``), never timing
 assertions; the few protocol timings the tests check (heartbeat period, consumer timeout) carry their
@@ -33,8 +36,10 @@ import can
 import canopen
 from canopen.profiles.p402 import BaseNode402, State402
 
+from firmware_sim.bus import serve_bus
 from firmware_sim.config import EmulatorConfig, load_emulator_config
 from firmware_sim.emulator import Emulator
+from youbot_hil.hardware.bus import open_bus
 from youbot_hil.hardware.canopen_ids import EMCY_BASE, HEARTBEAT_BASE, SDO_RX_BASE, SDO_TX_BASE, SYNC_COB
 from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
 
@@ -174,11 +179,12 @@ class Rig:
     """Emulator thread, canopen master, the master's frame log and a raw sender, on one virtual bus."""
 
     cfg: EmulatorConfig
-    channel: str
+    bus: str  #: the spec all three participants opened
     emulator: EmulatorThread
     network: canopen.Network
     log: FrameLog
     _raw_bus: can.BusABC
+    _close_emulator_bus: Callable[[], None]
     nodes: dict[int, canopen.RemoteNode] = field(default_factory=dict)
 
     @property
@@ -250,11 +256,10 @@ class Rig:
         self.wait_all_started(mark)
 
     def wait_all_started(self, mark: int) -> None:
-        for _ in range(int(LIVENESS_S / SYNC_PERIOD_S)):
-            m = self.log.mark()
+        for _ in range(int(LIVENESS_S / SYNC_PERIOD_S)):  # TPDOs only come once started: count since mark
             self.send(SYNC_COB)
             time.sleep(SYNC_PERIOD_S)
-            if len({f.arbitration_id for f in self.log.since(m) if 0x180 < f.arbitration_id < 0x300}) >= 20:
+            if len({f.arbitration_id for f in self.log.since(mark) if 0x180 < f.arbitration_id < 0x300}) >= 20:
                 return
         raise AssertionError("the nodes never answered SYNC after NMT start")
 
@@ -289,31 +294,41 @@ class Rig:
         self.emulator.stop()
         self.network.disconnect()
         self._raw_bus.shutdown()
-        self.emu.bus.shutdown()
+        self._close_emulator_bus()
 
 
 @contextlib.contextmanager
-def emulator_rig(cfg: EmulatorConfig | None = None) -> Iterator[Rig]:
-    """The emulator serving a fresh virtual bus in a thread, a canopen master and a raw sender on it.
+def emulator_rig(cfg: EmulatorConfig | None = None, transport: str = "virtual") -> Iterator[Rig]:
+    """The emulator serving a bus in a thread, a canopen master and a raw sender on it.
+
+    transport: ``virtual`` (a fresh channel), ``socketcand`` (a hub on a free loopback port) or a
+    ``socketcan:IFACE`` spec.
 
     The master is on the bus before the emulator boots, so the log starts with the ten boot-up messages.
     """
-    channel = f"emu-test-{uuid.uuid4().hex}"
+    if transport == "virtual":
+        spec = f"virtual:emu-test-{uuid.uuid4().hex}"
+        emu_bus = open_bus(spec)
+        close_emu_bus = emu_bus.shutdown
+    elif transport == "socketcand":
+        emu_bus, close_emu_bus, hub = serve_bus("socketcand://127.0.0.1:0")
+        assert hub is not None
+        spec = f"socketcand://127.0.0.1:{hub.port}"
+    else:
+        spec = transport
+        emu_bus = open_bus(spec)
+        close_emu_bus = emu_bus.shutdown
     base = cfg or load_emulator_config(None)
-    cfg = base.model_copy(update={"can": base.can.model_copy(update={"bus": f"virtual:{channel}"})})
-
-    def open_bus() -> can.BusABC:
-        return can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-
+    cfg = base.model_copy(update={"can": base.can.model_copy(update={"bus": spec})})
     log = FrameLog()
-    raw = open_bus()
-    network = canopen.Network()
+    raw = open_bus(spec)
+    network = canopen.Network(open_bus(spec))  # canopen's own master; python-can opens the transport
     cast(list[Any], network.listeners).insert(0, log)
     network.NOTIFIER_CYCLE = 0.05  # its notifier thread stops within one cycle (default 1 s)
-    network.connect(interface="virtual", channel=channel, receive_own_messages=False)
-    emu = Emulator(cfg, open_bus())
+    network.connect()
+    emu = Emulator(cfg, emu_bus)
     thread = EmulatorThread(emu)
-    rig = Rig(cfg, channel, thread, network, log, raw)
+    rig = Rig(cfg, spec, thread, network, log, raw, close_emu_bus)
     try:
         thread.start()
         for nid in ALL_NODE_IDS:

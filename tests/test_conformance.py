@@ -1,6 +1,8 @@
 """CiA 301 / CiA 402 conformance of the emulator, through an independent master written with canopen only.
 
-The emulator runs in a thread on a python-can virtual bus; the master is ``canopen.Network`` with
+The emulator runs in a thread, on each transport it serves: a python-can virtual bus, the socketcand
+hub (the master a TCP client of it, as python-can's ``socketcand`` interface connects), and SocketCAN
+vcan0 (that variant is marked ``vcan`` and runs in the vcan tier). The master is ``canopen.Network`` with
 ``RemoteNode`` and ``BaseNode402`` objects made from the EDS files (never the project's driver), and the
 rig logs every frame the master receives, with its send time. Timing is asserted only where the
 protocol defines it (heartbeat period, heartbeat consumer time), with tolerances for VM stalls.
@@ -37,20 +39,34 @@ from tests.emulator_fixtures import (
 )
 from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
 from youbot_hil.messages import SimFault
+from youbot_hil.topology import vcan_available
 
 MASTER_HB_COB = 0x700 + 0x7F
 SW_FAULT = 1 << 3
 
 
-@pytest.fixture
-def rig() -> Iterator[Rig]:
-    with emulator_rig() as r:
+#: the tests that also run on SocketCAN vcan0 in the vcan tier. Its VM emulates the CPU (TCG, 10-35x
+#: slower): there the in-process emulator cannot keep up with 100 Hz SYNC and SDO at once (the SDO
+#: replies time out), so only the tests without cyclic traffic run there: SDO and PDO mapping. EMCY
+#: on vcan0 is covered by tests/test_vcan.py (the process topology, at 10 Hz).
+ALSO_ON_VCAN = pytest.mark.parametrize(
+    "rig", ["virtual", "socketcand", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)], indirect=True
+)
+
+
+@pytest.fixture(params=["virtual", "socketcand"])
+def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
+    transport: str = request.param
+    if transport.startswith("socketcan:") and not vcan_available(transport.split(":", 1)[1]):
+        pytest.skip(f"{transport} is not up: run the vcan tier with 'make test-vcan' (natively or in a VM)")
+    with emulator_rig(transport=transport) as r:
         yield r
 
 
 # ---------------------------------------------------------------------- identity
 
 
+@ALSO_ON_VCAN
 def test_identity_objects_of_every_node(rig: Rig) -> None:
     serials = set()
     for nid in ALL_NODE_IDS:
@@ -72,6 +88,7 @@ def test_identity_objects_of_every_node(rig: Rig) -> None:
 # ---------------------------------------------------------------------- PDO mapping by SDO
 
 
+@ALSO_ON_VCAN
 def test_tpdo_remapped_by_sdo_carries_the_new_objects(rig: Rig) -> None:
     node = rig.drive(3)
     node.sdo[0x6060].raw = 9

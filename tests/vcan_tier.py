@@ -23,7 +23,9 @@ from vcan_vm import native_vcan, run_in_vm, vm_ready  # noqa: E402
 
 
 def main(args: list[str]) -> int:
-    pytest = [sys.executable, "-m", "pytest", "-m", "vcan", "-p", "no:cacheprovider", "-s", "tests/test_vcan.py", *args]
+    # conformance first: its emulator runs in the test process, and is gone before the topology starts
+    files = ["tests/test_conformance.py", "tests/test_vcan.py"]
+    pytest = [sys.executable, "-m", "pytest", "-m", "vcan", "-p", "no:cacheprovider", "-s", *files, *args]
     native, why_native = native_vcan()
     if native:
         print(f"vcan tier: native ({why_native})", flush=True)
