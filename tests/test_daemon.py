@@ -161,7 +161,11 @@ def test_emcy_of_a_drive(stack: Stack) -> None:
     _fault_then_recover(stack, {"fault": "emcy", "node": 6, "code": 0x2310}, "EMCY from node 6: 0x2310", PERIOD)
 
 
-def test_pdos_of_a_node_missing(stack: Stack) -> None:
+def test_pdos_of_a_node_missing(stack_factory: type[Stack]) -> None:
+    # heartbeat supervision made slow so that the PDO check is what notices the node: the frame loss
+    # silences its heartbeats too, and when the loop skips periods (stalls), 61 cycles take longer
+    # than the 400 ms heartbeat limit, so the heartbeat consumer could win the race
+    stack = stack_factory(daemon_cfg={"canopen": {"node_heartbeat_timeout_ms": 5000}}).up()
     _fault_then_recover(
         stack, {"fault": "frame_loss", "node": 7, "value": 1.0}, "PDOs of node 7 missing", MISSING_LIMIT
     )
