@@ -50,6 +50,23 @@ def _origin(doc: dict[str, Any]) -> str:
     return f"*Measured {m['date']} on {m['cpu']}, {m['cores']} cores, Linux {m['kernel']}, Python {m['python']}{q}.*\n"
 
 
+def _section(out: list[str], results: Path, name: str, title: str | None) -> Any:
+    """The heading and where it was measured; the benchmark's result, or None (said so) if not run."""
+    if title:
+        out.append(f"## {title}\n")
+    doc = _load(results, name)
+    if doc is None:
+        out.append("Not measured yet.\n")
+        return None
+    out.append(_origin(doc))
+    return doc["result"]
+
+
+def _flat_table(r: dict[str, Any]) -> str:
+    """Every scalar field of one result, as a one-row table."""
+    return _table([r], [(k, k) for k in r if not isinstance(r[k], (dict, list))], 2)
+
+
 def _bar(path: Path, labels: list[str], series: dict[str, list[float]], ylabel: str, title: str) -> None:
     fig, ax = plt.subplots(figsize=(8, 3.2))
     width = 0.8 / max(1, len(series))
@@ -75,11 +92,8 @@ def generate(results: Path, docs: Path) -> Path:
     ]
     img = docs / "img"
 
-    doc = _load(results, "step")
-    out.append("## Controller step (STKF + FREN + SMC + pseudo-inverse)\n")
-    if doc:
-        r = doc["result"]
-        out.append(_origin(doc))
+    r = _section(out, results, "step", "Controller step (STKF + FREN + SMC + pseudo-inverse)")
+    if r:
         out.append(
             _table(
                 [r],
@@ -94,14 +108,10 @@ def generate(results: Path, docs: Path) -> Path:
             )
         )
         out.append(f"\nGoal: at least 2x the reference, median under 50 us, no growth: **{_f(r['pass'])}**.\n")
-    else:
-        out.append("Not measured yet.\n")
 
-    doc = _load(results, "accuracy_offline")
-    out.append("## Accuracy on the paper's circle, offline (the model, no bus)\n")
-    if doc:
-        rows = doc["result"]["rows"]
-        out.append(_origin(doc))
+    res = _section(out, results, "accuracy_offline", "Accuracy on the paper's circle, offline (the model, no bus)")
+    if res:
+        rows = res["rows"]
         out.append(
             "Second lap of two (40 s), 200 Hz. `oracle` = the true Jacobian of the *nominal* model with the same "
             "SMC (the limit of this control law; after a link change it keeps the old model).\n\n"
@@ -130,17 +140,13 @@ def generate(results: Path, docs: Path) -> Path:
                 "offline, paper mode, second lap",
             )
             out.append("\n![offline accuracy](img/accuracy_offline.png)\n")
-    else:
-        out.append("Not measured yet.\n")
 
-    doc = _load(results, "accuracy_bus")
-    out.append("## Accuracy over the bus (emulator, daemon and recorder as processes)\n")
-    if doc:
-        out.append(_origin(doc))
+    res = _section(out, results, "accuracy_bus", "Accuracy over the bus (emulator, daemon and recorder as processes)")
+    if res:
         out.append("The oracle cannot run here: the daemon is model-free and offers no way to give it the model.\n\n")
         out.append(
             _table(
-                doc["result"]["rows"],
+                res["rows"],
                 [
                     ("controller", "controller"),
                     ("mode", "mode"),
@@ -156,15 +162,10 @@ def generate(results: Path, docs: Path) -> Path:
                 3,
             )
         )
-    else:
-        out.append("Not measured yet.\n")
 
-    doc = _load(results, "loop")
-    out.append("## Loop timing against the platform floor\n")
-    if doc:
-        res = doc["result"]
+    res = _section(out, results, "loop", "Loop timing against the platform floor")
+    if res:
         runs = res["runs"]
-        out.append(_origin(doc))
         out.append(
             "Each run: emulator, daemon (and recorder) as processes, and a floor process sleeping to the same "
             "absolute deadlines. Goal at 200 Hz: jitter ratio p50 and p99 <= 1.5, no overrun the floor did not "
@@ -232,8 +233,6 @@ def generate(results: Path, docs: Path) -> Path:
             "loop jitter against the floor (F: SCHED_FIFO, R: recorder)",
         )
         out.append("\n![jitter ratio](img/jitter_ratio.png)\n")
-    else:
-        out.append("Not measured yet.\n")
 
     out.append("## Bus load against the computed budget\n")
     out.append(
@@ -243,16 +242,11 @@ def generate(results: Path, docs: Path) -> Path:
         f"{(0.8e6 - HEARTBEAT_BITS_PER_S) / BITS_PER_CYCLE:.0f} Hz, 100 % at "
         f"{(1e6 - HEARTBEAT_BITS_PER_S) / BITS_PER_CYCLE:.0f} Hz.\n"
     )
-    doc = _load(results, "firmware_sim")
-    if doc:
-        out.append("\n" + _origin(doc))
-        r = doc["result"]
-        out.append(_table([r], [(k, k) for k in r if not isinstance(r[k], (dict, list))], 2))
-    doc = _load(results, "zenoh")
-    out.append("## Setpoint to bus, and telemetry loss (Zenoh)\n")
-    if doc:
-        r = doc["result"]
-        out.append(_origin(doc))
+    r = _section(out, results, "firmware_sim", None)
+    if r:
+        out.append(_flat_table(r))
+    r = _section(out, results, "zenoh", "Setpoint to bus, and telemetry loss (Zenoh)")
+    if r:
         out.append(
             _table(
                 [r],
@@ -272,23 +266,14 @@ def generate(results: Path, docs: Path) -> Path:
             f"**{_f(r['pass'])}**. From put to the first RPDO that carries the new setpoint's effect; RPDOs "
             "leave once per cycle, so half a period is the expected wait by construction.\n"
         )
-    else:
-        out.append("Not measured yet.\n")
-    doc = _load(results, "record")
-    out.append("## Recorder\n")
-    if doc:
-        r = doc["result"]
-        out.append(_origin(doc))
-        out.append(_table([r], [(k, k) for k in r if not isinstance(r[k], (dict, list))], 2))
-    else:
-        out.append("Not measured yet.\n")
-    doc = _load(results, "scale")
-    out.append("## Several robots through one router\n")
-    if doc:
-        out.append(_origin(doc))
+    r = _section(out, results, "record", "Recorder")
+    if r:
+        out.append(_flat_table(r))
+    res = _section(out, results, "scale", "Several robots through one router")
+    if res:
         out.append(
             _table(
-                doc["result"]["runs"],
+                res["runs"],
                 [
                     ("robots", "robots"),
                     ("rate_hz", "Hz"),
@@ -298,9 +283,9 @@ def generate(results: Path, docs: Path) -> Path:
                 ],
             )
         )
-        fits = doc["result"].get("fits")
+        fits = res.get("fits")
         if fits:
-            most = max(r["robots"] for r in doc["result"]["runs"])
+            most = max(r["robots"] for r in res["runs"])
             out.append(
                 "\nGoal per robot: jitter ratio p50 and p99 <= 1.5 against the floor. Most robots in a run that held: "
                 + ", ".join(
@@ -310,8 +295,6 @@ def generate(results: Path, docs: Path) -> Path:
                 + " (each run once: on these machines one stall can break a single run's p99).\n"
             )
         out.append("\nSee [scaling.md](scaling.md) for what a fleet across many machines needs.\n")
-    else:
-        out.append("Not measured yet.\n")
     path = docs / "results.md"
     path.write_text("\n".join(out))
     return path

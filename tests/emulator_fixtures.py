@@ -352,22 +352,18 @@ def sw_state(sw: int) -> str:
     return "UNKNOWN"
 
 
+def _tpdo(rig: Rig, cob: int, fmt: str, mark: int) -> list[tuple[float, int, int]]:
+    return [(m.timestamp, *struct.unpack(fmt, m.data)) for m in rig.log.since(mark, cob)]
+
+
 def tpdo1(rig: Rig, nid: int, mark: int = 0) -> list[tuple[float, int, int]]:
     """(send time, statusword, position actual) of the drive's default TPDO1 frames after mark."""
-    out = []
-    for m in rig.log.since(mark, 0x180 + nid):
-        sw, pos = struct.unpack("<Hi", m.data)
-        out.append((m.timestamp, sw, pos))
-    return out
+    return _tpdo(rig, 0x180 + nid, "<Hi", mark)
 
 
 def tpdo2(rig: Rig, nid: int, mark: int = 0) -> list[tuple[float, int, int]]:
     """(send time, velocity actual, current actual) of the drive's default TPDO2 frames after mark."""
-    out = []
-    for m in rig.log.since(mark, 0x280 + nid):
-        vel, cur = struct.unpack("<ih", m.data)
-        out.append((m.timestamp, vel, cur))
-    return out
+    return _tpdo(rig, 0x280 + nid, "<ih", mark)
 
 
 def ticks(nid: int, rad_s: float) -> int:

@@ -139,8 +139,8 @@ def test_a_missed_deadline_is_told_apart_from_a_lost_frame(rig: tuple[YoubotCanD
     cycle(lose_first=True)  # drive 1's first TPDO lost
     cycle()
     assert sup.missed_frames[drive1] == 2 and sup.missed_frames[drive2] == 1
-    assert sup.lost_frames[drive1] == 1 and sup.lost_frames[drive2] == 0 and sup.lost_frames[POSE_NODE_ID] == 0
+    assert sup.lost_frames()[drive1] == 1 and sup.lost_frames()[drive2] == 0 and sup.lost_frames()[POSE_NODE_ID] == 0
     cycle(on_time=False)  # nobody answers, and this cycle is not over: pending, not yet lost
-    assert sup.lost_frames[drive2] == 0
+    assert sup.lost_frames()[drive2] == 0
     cycle()
-    assert sup.lost_frames[drive2] == 2 and sup.lost_frames[drive1] == 3
+    assert sup.lost_frames()[drive2] == 2 and sup.lost_frames()[drive1] == 3

@@ -33,6 +33,8 @@ from youbot_hil.hardware.pdo import DRIVE_RPDOS, DRIVE_TPDOS, POSE_TPDOS, rpdo_c
 from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, MASTER_NODE_ID, POSE_NODE_ID
 
 N_DRIVES = len(DRIVE_NODE_IDS)
+NODE_ORDER = (*DRIVE_NODE_IDS, POSE_NODE_ID)  #: node i's two TPDOs are bits 2i, 2i + 1 of a cycle's mask
+_NODE_BITS = {nid: 0b11 << (2 * i) for i, nid in enumerate(NODE_ORDER)}
 POSE_UNIT_M = 1e-5  # 0x2100 counts are 10 um (0x2103 = 10000 nm)
 POSE_VALID = 0x01
 INT32_MAX = (1 << 31) - 1
@@ -69,6 +71,11 @@ def classify(err: BaseException, action: str) -> BusError:
         return BusError(f"{action}: connection to the bus hub lost ({type(cause).__name__})")
     first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
     return BusError(f"{action}: {first_line}")
+
+
+def pending_tpdos(received: int) -> list[int]:
+    """Per node (NODE_ORDER): how many of its two TPDOs a cycle's mask of received frames lacks."""
+    return [(bits & ~received).bit_count() for bits in _NODE_BITS.values()]
 
 
 @dataclass
@@ -117,8 +124,6 @@ class YoubotCanDriver:
             self._slots[c.cob_id] = (2 * N_DRIVES + n - 1, bit, c.fmt)
             bit += 1
         self.expected_mask = (1 << bit) - 1
-        self._node_bits = {nid: (0b11 << (2 * i)) for i, nid in enumerate(DRIVE_NODE_IDS)}
-        self._node_bits[POSE_NODE_ID] = 0b11 << (2 * N_DRIVES)
         # feedback (raw, as the last frames carried it)
         self.statusword = [0] * N_DRIVES
         self.position_raw = [0] * N_DRIVES
@@ -128,8 +133,7 @@ class YoubotCanDriver:
         self.pose_counter = 0
         self.pose_status = 0
         self.received = 0  # bit mask of this cycle's frames
-        self._tpdo_rx = [0] * (N_DRIVES + 1)  # TPDOs received per node (drives in order, then pose)
-        self._node_index = {nid: i for i, nid in enumerate((*DRIVE_NODE_IDS, POSE_NODE_ID))}
+        self.tpdo_rx = [0] * len(NODE_ORDER)  # TPDOs received per node (NODE_ORDER), whenever they came
         self.syncs = 0  # SYNCs sent
         self.t_sync = 0.0
         self.t_last_frame = 0.0
@@ -267,7 +271,7 @@ class YoubotCanDriver:
             else:
                 self.pose_raw[2], self.pose_counter, self.pose_status = fmt.unpack_from(data)
             self.received |= 1 << bit
-            self._tpdo_rx[index >> 1] += 1  # slots 2i, 2i + 1 are node i's
+            self.tpdo_rx[index >> 1] += 1  # slots 2i, 2i + 1 are node i's
             self.t_last_frame = time.monotonic()
             return
         if msg.is_error_frame:
@@ -313,16 +317,8 @@ class YoubotCanDriver:
 
     def node_received(self, node_id: int) -> bool:
         """Both TPDOs of the node arrived this cycle."""
-        bits = self._node_bits[node_id]
+        bits = _NODE_BITS[node_id]
         return self.received & bits == bits
-
-    def node_pending(self, node_id: int) -> int:
-        """How many of the node's TPDOs of this cycle are not in (yet)."""
-        return (self._node_bits[node_id] & ~self.received).bit_count()
-
-    def tpdos_received(self, node_id: int) -> int:
-        """TPDOs received from the node since the driver was made, whenever they came."""
-        return self._tpdo_rx[self._node_index[node_id]]
 
     @property
     def pose_valid(self) -> bool:

@@ -650,7 +650,7 @@ class ControlLoop:
                     overruns=self.stats.overruns,
                     skipped_periods=self.stats.skipped,
                     missed_frames={str(n): c for n, c in self.supervisor.missed_frames.items()},
-                    lost_frames={str(n): c for n, c in self.supervisor.lost_frames.items()},
+                    lost_frames={str(n): c for n, c in self.supervisor.lost_frames().items()},
                     tx_errors=self._tx_error_cycles,
                 )
                 .model_dump_json()

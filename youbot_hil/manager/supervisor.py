@@ -14,10 +14,10 @@ from youbot_hil.config import CanopenConfig, SupervisionConfig
 from youbot_hil.hardware.canopen_ids import NmtState, emcy_name
 from youbot_hil.hardware.cia402 import State as DriveState
 from youbot_hil.hardware.cia402 import state_from_statusword
-from youbot_hil.hardware.driver import YoubotCanDriver
+from youbot_hil.hardware.driver import NODE_ORDER, YoubotCanDriver, pending_tpdos
 from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, POSE_NODE_ID
 
-NODES = (*DRIVE_NODE_IDS, POSE_NODE_ID)
+NODES = NODE_ORDER
 
 
 @dataclass
@@ -37,9 +37,11 @@ class Supervisor:
         self.hb_timeout_s = canopen.node_heartbeat_timeout_ms / 1000.0
         self.missing = dict.fromkeys(NODES, 0)
         self.missed_frames = dict.fromkeys(NODES, 0)  # node-cycles past the feedback deadline
-        self.lost_frames = dict.fromkeys(NODES, 0)  # TPDOs that never came (2 per node and SYNC)
-        self._lost_before = dict.fromkeys(NODES, 0)  # lost_frames of earlier armed periods
-        self._since: tuple[int, dict[int, int]] | None = None  # (SYNCs, TPDOs per node) at the first check
+        self._lost_before = [0] * len(NODES)  # lost TPDOs of earlier armed periods
+        # (SYNCs, TPDOs per node) just before the first check after arming, and at the last check
+        # (with that cycle's mask of received frames): all lost_frames needs, kept at the cost of a copy
+        self._base: tuple[int, list[int]] | None = None
+        self._last: tuple[int, list[int], int] = (0, [0] * len(NODES), 0)
         self.armed_at = 0.0
         self.pose_stale_since: float | None = None
         self._last_counter: int | None = None
@@ -50,8 +52,8 @@ class Supervisor:
         self.armed_at = now
         for nid in NODES:
             self.missing[nid] = 0
-        self._lost_before = dict(self.lost_frames)  # SYNCs of a bring-up expect no TPDOs: not counted
-        self._since = None
+        self._lost_before = self._lost()  # the SYNCs of a bring-up expect no TPDOs: not counted
+        self._base = None
         self.pose_stale_since = None
         self._last_counter = None
 
@@ -73,7 +75,6 @@ class Supervisor:
             state = drv.heartbeat_state.get(nid, NmtState.OPERATIONAL)
             if state != NmtState.OPERATIONAL and drv.heartbeat_t.get(nid, 0.0) >= self.armed_at:
                 v.fault = v.fault or f"node {nid} left Operational (NMT state 0x{state:02X})"
-            self.lost_frames[nid] = self._lost_before[nid] + self._lost(drv, nid)
             if drv.node_received(nid):
                 self.missing[nid] = 0
             else:
@@ -105,13 +106,24 @@ class Supervisor:
                     or f"pose stale or missing for {age * 1e3:.0f} ms (limit {self.cfg.pose_fault_s * 1e3:.0f} ms)"
                 )
         v.pose_fresh = fresh
+        if self._base is None:  # as if this cycle's 2 per node were expected and all came
+            pending = pending_tpdos(drv.received)
+            self._base = (drv.syncs - 1, [r + p - 2 for r, p in zip(drv.tpdo_rx, pending, strict=True)])
+        self._last = (drv.syncs, drv.tpdo_rx.copy(), drv.received)
         return v
 
-    def _lost(self, drv: YoubotCanDriver, nid: int) -> int:
-        """TPDOs of the node that never came since the first check after arming: 2 per SYNC, less
-        those received and those of this cycle still pending (a late one counts when it comes)."""
-        if self._since is None:  # as if this cycle's 2 per node were expected and all came
-            self._since = (drv.syncs - 1, {n: drv.tpdos_received(n) + drv.node_pending(n) - 2 for n in NODES})
-        syncs0, rx0 = self._since
-        expected = 2 * (drv.syncs - syncs0)
-        return max(0, expected - (drv.tpdos_received(nid) - rx0[nid]) - drv.node_pending(nid))
+    def lost_frames(self) -> dict[int, int]:
+        """Per node, TPDOs that never came while supervised: 2 per SYNC, less those received and
+        those of the last checked cycle still pending (a late one counts when it comes)."""
+        return dict(zip(NODES, self._lost(), strict=True))
+
+    def _lost(self) -> list[int]:
+        if self._base is None:
+            return self._lost_before.copy()
+        syncs0, rx0 = self._base
+        syncs, rx, received = self._last
+        expected = 2 * (syncs - syncs0)
+        return [
+            before + max(0, expected - (r - r_0) - p)
+            for before, r, r_0, p in zip(self._lost_before, rx, rx0, pending_tpdos(received), strict=True)
+        ]
