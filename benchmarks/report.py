@@ -18,6 +18,14 @@ import matplotlib.pyplot as plt
 
 BITS_PER_CYCLE = 55 + 27 * 115 + 135 + 115  # SYNC, 27 six-byte PDOs, the pose's 8 + 6 bytes (ARCHITECTURE rule)
 HEARTBEAT_BITS_PER_S = 11 * 20 * 65  # 10 nodes + the master at 50 ms, one byte each
+ACCURACY_COLS = [
+    ("controller", "controller"),
+    ("mode", "mode"),
+    ("scenario", "scenario"),
+    ("rms_error_mm", "RMS (mm)"),
+    ("max_error_mm", "max (mm)"),
+    ("jacobian_rel_error", "J error"),
+]
 
 
 def _load(results: Path, name: str) -> dict[str, Any] | None:
@@ -119,14 +127,7 @@ def generate(results: Path, docs: Path) -> Path:
         out.append(
             _table(
                 rows,
-                [
-                    ("controller", "controller"),
-                    ("mode", "mode"),
-                    ("scenario", "scenario"),
-                    ("rms_error_mm", "RMS (mm)"),
-                    ("max_error_mm", "max (mm)"),
-                    ("jacobian_rel_error", "J error"),
-                ],
+                ACCURACY_COLS,
                 3,
             )
         )
@@ -148,12 +149,7 @@ def generate(results: Path, docs: Path) -> Path:
             _table(
                 res["rows"],
                 [
-                    ("controller", "controller"),
-                    ("mode", "mode"),
-                    ("scenario", "scenario"),
-                    ("rms_error_mm", "RMS (mm)"),
-                    ("max_error_mm", "max (mm)"),
-                    ("jacobian_rel_error", "J error"),
+                    *ACCURACY_COLS,
                     ("overruns", "overruns"),
                     ("jitter_p99_us", "jitter p99 (us)"),
                     ("bus_load_pct", "bus load %"),
