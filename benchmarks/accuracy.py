@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from firmware_sim.offline import OfflineSpec, run_offline
+from firmware_sim.evaluation.offline import OfflineSpec, run_offline
 from youbot_hil.bench.circle_run import CircleRun
 from youbot_hil.bench.circle_run import run as run_circle
 from youbot_hil.control.controller import ControllerParams

@@ -124,7 +124,7 @@ def _child_emulator(argv: Sequence[str]) -> int:
     from firmware_sim.bus import serve_bus
     from firmware_sim.config import load_emulator_config
     from firmware_sim.emulator import Emulator
-    from youbot_hil import logs
+    from youbot_hil.infra import logs
 
     cfg = load_emulator_config(None, bus=a.can)
     logs.configure("warning", "console")

@@ -10,7 +10,7 @@ from collections.abc import Callable
 import can
 
 from firmware_sim.hub import SocketcandHub
-from youbot_hil.hardware.bus import open_bus, parse_bus_spec
+from youbot_hil.infra.canbus import open_bus, parse_bus_spec
 
 
 def serve_bus(spec: str, handshake_quiet_s: float = 0.1) -> tuple[can.BusABC, Callable[[], None], SocketcandHub | None]:

@@ -22,7 +22,7 @@ from canopen import SdoAbortedError
 from canopen import objectdictionary as odmod
 from canopen.sdo.server import SdoServer
 
-from youbot_hil.hardware.canopen_ids import (
+from youbot_hil.protocol.canopen import (
     EMCY_BASE,
     HEARTBEAT_BASE,
     SDO_ABORT_CANNOT_MAP,
@@ -35,7 +35,7 @@ from youbot_hil.hardware.canopen_ids import (
     NmtCommand,
     NmtState,
 )
-from youbot_hil.hardware.pdo import STRUCT_CODES
+from youbot_hil.protocol.pdo import STRUCT_CODES
 
 Send = Callable[[int, bytes], None]
 log = structlog.get_logger("firmware_sim.canopen_slave")

@@ -8,7 +8,7 @@ Disabled, 5/6 stay in Quick Stop Active. Pure logic: the drive node feeds it and
 
 from __future__ import annotations
 
-from youbot_hil.hardware.cia402 import (
+from youbot_hil.protocol.cia402 import (
     CW_ENABLE_VOLTAGE,
     CW_FAULT_RESET,
     CW_QUICK_STOP,

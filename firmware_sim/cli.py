@@ -17,7 +17,7 @@ from pathlib import Path
 
 
 def _offline(argv: Sequence[str]) -> int:
-    from youbot_hil.config import ConfigError, load_daemon_config
+    from youbot_hil.system.config import ConfigError, load_daemon_config
 
     p = argparse.ArgumentParser(prog="firmware-sim offline", description="the closed loop against the model, no bus")
     p.add_argument("--controller", choices=["stkf", "broyden", "oracle", "fixed"], default="stkf")
@@ -43,7 +43,7 @@ def _offline(argv: Sequence[str]) -> int:
 
     import math
 
-    from firmware_sim.offline import OfflineSpec, run_offline
+    from firmware_sim.evaluation.offline import OfflineSpec, run_offline
     from youbot_hil.control.trajectory import Circle
 
     ctrl = cfg.controller.model_copy(
@@ -84,8 +84,8 @@ def _offline(argv: Sequence[str]) -> int:
 def _serve(argv: Sequence[str]) -> int:
     from firmware_sim.config import load_emulator_config
     from firmware_sim.serve import serve
-    from youbot_hil import logs
-    from youbot_hil.config import ConfigError
+    from youbot_hil.infra import logs
+    from youbot_hil.infra.settings import ConfigError
 
     p = argparse.ArgumentParser(prog="firmware-sim", description="serve the simulated youBot on a CAN bus")
     p.add_argument("--can", default=None, help="socketcan:CHANNEL | socketcand://HOST:PORT | virtual:NAME")
@@ -107,7 +107,7 @@ def _inject(argv: Sequence[str]) -> int:
 
     from firmware_sim.config import EmulatorConfig
     from firmware_sim.inject import InjectError, inject
-    from youbot_hil.messages import FaultName, SimFault
+    from youbot_hil.protocol.messages import FaultName, SimFault
 
     p = argparse.ArgumentParser(prog="firmware-sim inject", description="inject one fault into a running emulator")
     p.add_argument("fault", choices=list(typing.get_args(FaultName)))

@@ -1,6 +1,6 @@
 """The emulator's configuration: the simulated robot, its sensor, and where it serves the bus.
 
-Loaded from TOML like the daemon's (``configs/firmware_sim.toml``), with the same
+Loaded from TOML like the daemon's (``deploy/etc/firmware-sim.toml`` on a bench), with the same
 ``file: field: reason`` errors; the bus, Zenoh and logging sections are the daemon's own.
 """
 
@@ -8,18 +8,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from firmware_sim.plant import PlantParams
-from youbot_hil.config import (
-    CONFIG_DIR,
-    CanConfig,
-    ConfigPath,
-    LoggingConfig,
-    Section,
-    ZenohConfig,
-    load_config,
-)
+from youbot_hil.infra.canbus import CanConfig
+from youbot_hil.infra.logs import LoggingConfig
+from youbot_hil.infra.settings import ConfigPath, DataPath, Section, data_file, load_config
+from youbot_hil.infra.zenoh_session import ZenohConfig
+from youbot_hil.protocol.eds import DRIVE_OBJECTS, POSE_OBJECTS, load_eds
+from youbot_hil.protocol.youbot import POSE_NODE_ID
 
 
 class PoseSensorConfig(Section):
@@ -34,8 +31,8 @@ class EmulatorConfig(Section):
 
     robot: str = Field("youbot1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
     can: CanConfig = CanConfig()
-    drive_eds: ConfigPath = CONFIG_DIR / "youbot_drive.eds"
-    pose_eds: ConfigPath = CONFIG_DIR / "youbot_pose_sensor.eds"
+    drive_eds: DataPath = data_file("youbot_drive.eds")
+    pose_eds: DataPath = data_file("youbot_pose_sensor.eds")
     physics_hz: float = Field(1000.0, ge=100.0, le=20_000.0, description="physics step rate, independent of SYNC")
     space_replies: bool = Field(False, description="release replies one frame time apart, as a real bus would")
     handshake_quiet_s: float = Field(0.1, ge=0.0, le=5.0, description="socketcand hub: quiet time after rawmode")
@@ -47,6 +44,18 @@ class EmulatorConfig(Section):
     scenario: ConfigPath | None = Field(None, description="time-scripted fault scenario (TOML)")
     seed: int = 0
     logging: LoggingConfig = LoggingConfig()
+
+    @field_validator("drive_eds")
+    @classmethod
+    def _drive_eds(cls, v: Path) -> Path:
+        load_eds(v, 1, DRIVE_OBJECTS)  # EdsError (a ValueError) with the file and the reason
+        return v
+
+    @field_validator("pose_eds")
+    @classmethod
+    def _pose_eds(cls, v: Path) -> Path:
+        load_eds(v, POSE_NODE_ID, POSE_OBJECTS)
+        return v
 
 
 def load_emulator_config(path: Path | None, robot: str | None = None, bus: str | None = None) -> EmulatorConfig:

@@ -19,8 +19,8 @@ from canopen import SdoAbortedError
 from firmware_sim.canopen_slave import EmulatorNetwork, Send, SlaveNode
 from firmware_sim.cia402 import PowerDriveSystem
 from firmware_sim.plant import Plant
-from youbot_hil.hardware.canopen_ids import SDO_ABORT_RANGE, EmcyCode
-from youbot_hil.hardware.cia402 import State
+from youbot_hil.protocol.canopen import SDO_ABORT_RANGE, EmcyCode
+from youbot_hil.protocol.cia402 import State
 
 MODE_CSV = 9
 INT32 = 1 << 32

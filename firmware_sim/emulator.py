@@ -32,8 +32,8 @@ from firmware_sim.faults import FaultInjector
 from firmware_sim.model import YoubotKinematics
 from firmware_sim.plant import Plant
 from firmware_sim.pose_node import PoseSensorNode
-from youbot_hil.hardware.canopen_ids import HEARTBEAT_BASE, NMT_COB, SDO_RX_BASE, SYNC_COB
-from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
+from youbot_hil.protocol.canopen import HEARTBEAT_BASE, NMT_COB, SDO_RX_BASE, SYNC_COB
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
 
 log = structlog.get_logger("firmware_sim.emulator")
 TruthSink = Callable[[bytes], None]

@@ -17,9 +17,9 @@ from typing import TYPE_CHECKING, Any
 import structlog
 
 from firmware_sim.drive_node import error_register_for
-from youbot_hil.hardware.canopen_ids import EmcyCode
-from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, POSE_NODE_ID
-from youbot_hil.messages import SimFault, SimFaultScenario
+from youbot_hil.protocol.canopen import EmcyCode
+from youbot_hil.protocol.messages import SimFault, SimFaultScenario
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, POSE_NODE_ID
 
 if TYPE_CHECKING:
     from firmware_sim.emulator import Emulator

@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from youbot_hil.hardware.youbot import ARM_MOUNT
+from youbot_hil.protocol.youbot import ARM_MOUNT
 
 Array = NDArray[np.float64]
 

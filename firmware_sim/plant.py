@@ -16,8 +16,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from firmware_sim.model import Array, YoubotKinematics
-from youbot_hil.hardware.base_kinematics import wheels_to_twist_matrix
-from youbot_hil.hardware.youbot import ARM_SPEED_LIMIT
+from youbot_hil.protocol.mecanum import wheels_to_twist_matrix
+from youbot_hil.protocol.youbot import ARM_SPEED_LIMIT
 
 N_DRIVES = 9
 ARM = slice(4, 9)

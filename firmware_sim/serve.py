@@ -14,8 +14,8 @@ from firmware_sim.config import EmulatorConfig
 from firmware_sim.emulator import Emulator
 from firmware_sim.faults import FaultError, load_scenario
 from firmware_sim.zenoh_link import SimLink
-from youbot_hil.transport.keys import Keys
-from youbot_hil.transport.session import SessionError, open_session
+from youbot_hil.infra.zenoh_session import SessionError, open_session
+from youbot_hil.protocol.keys import Keys
 
 log = structlog.get_logger("firmware_sim.serve")
 

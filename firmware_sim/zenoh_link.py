@@ -14,9 +14,9 @@ from typing import Any
 import zenoh
 from pydantic import ValidationError
 
-from youbot_hil.messages import Event, SimFault
-from youbot_hil.transport.keys import Keys
-from youbot_hil.transport.zenoh_io import json_encoding
+from youbot_hil.infra.zenoh_session import json_encoding
+from youbot_hil.protocol.keys import Keys
+from youbot_hil.protocol.messages import Event, SimFault
 
 
 class SimLink:

@@ -39,9 +39,9 @@ from canopen.profiles.p402 import BaseNode402, State402
 from firmware_sim.bus import serve_bus
 from firmware_sim.config import EmulatorConfig, load_emulator_config
 from firmware_sim.emulator import Emulator
-from youbot_hil.hardware.bus import open_bus
-from youbot_hil.hardware.canopen_ids import EMCY_BASE, HEARTBEAT_BASE, SDO_RX_BASE, SDO_TX_BASE, SYNC_COB
-from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
+from youbot_hil.infra.canbus import open_bus
+from youbot_hil.protocol.canopen import EMCY_BASE, HEARTBEAT_BASE, SDO_RX_BASE, SDO_TX_BASE, SYNC_COB
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
 
 T = TypeVar("T")
 

@@ -19,9 +19,9 @@ from typing import Any
 import zenoh
 
 from youbot_hil.bench.bus_observer import BusObserver, Frame
+from youbot_hil.protocol.keys import Keys
 from youbot_hil.topology import BIN as _BIN
 from youbot_hil.topology import Proc, Topology, wait_until
-from youbot_hil.transport.keys import Keys
 
 __all__ = ["BIN", "Frame", "Proc", "Stack", "wait_until"]
 
@@ -105,7 +105,7 @@ class Stack:
             }
             self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
         else:
-            from youbot_hil.transport.session import open_session, tool_config
+            from youbot_hil.infra.zenoh_session import open_session, tool_config
 
             user, pw = self.login or (None, None)
             self.session = open_session(tool_config([self.router], user=user, password_file=pw), listen=False)

@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
-from youbot_hil.config import LimitsConfig, SetpointsConfig
-from youbot_hil.control.trajectory import Hold, PointToPoint, Sequenced
-from youbot_hil.messages import Command, Setpoint
-from youbot_hil.transport.admission import Admission, Rejection
+from youbot_hil.control.tracking import LimitsConfig
+from youbot_hil.protocol.messages import Command, Setpoint
+from youbot_hil.transport.admission import Admission, Rejection, SetpointsConfig
 
 KEY = "youbot/r1/setpoint"
 
@@ -108,17 +106,3 @@ def test_bad_commands_are_rejected(payload: bytes, reason: str) -> None:
     r = adm().command("youbot/r1/cmd", payload, 0.0)
     assert isinstance(r, Rejection)
     assert reason in r.reason, r.reason
-
-
-def test_admitted_setpoints_become_trajectories_with_an_approach() -> None:
-    a = adm()
-    here = np.array([0.2, 0.0, 0.65])
-    sp = a.setpoint(KEY, circle(), 0.0)
-    assert isinstance(sp, Setpoint)
-    traj = a.trajectory(sp, here)
-    assert isinstance(traj, Sequenced) and isinstance(traj.first, PointToPoint)
-    p, v = np.zeros(3), np.zeros(3)
-    traj.sample(0.0, p, v)
-    assert np.allclose(p, here)
-    hold = a.setpoint(KEY, b'{"target": {"kind": "hold"}}', 1.0)
-    assert isinstance(hold, Setpoint) and isinstance(a.trajectory(hold, here), Hold)

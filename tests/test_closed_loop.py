@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from firmware_sim.offline import OfflineSpec, run_offline
+from firmware_sim.evaluation.offline import OfflineSpec, run_offline
 from youbot_hil.control.controller import ControllerParams
 
 

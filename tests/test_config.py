@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from youbot_hil.config import CONFIG_DIR, ConfigError, DaemonConfig, load_daemon_config
+from youbot_hil.infra.settings import DATA_DIR as CONFIG_DIR
+from youbot_hil.system.config import ConfigError, DaemonConfig, load_daemon_config
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -27,7 +28,7 @@ def test_shipped_config_equals_embedded_defaults() -> None:
     [
         ("[loop]\nrate_hz = -5\n", "loop.rate_hz: Input should be greater than 0"),
         ("[loop]\nratehz = 200\n", "loop.ratehz: Extra inputs are not permitted"),
-        ("[can]\nbus = 'udp_mc:x'\n", "can.bus: Value error, 'udp_mc:x': expected socketcan:CHANNEL"),
+        ("[can]\nbus = 'udp_mc:x'\n", "can.bus: 'udp_mc:x': expected socketcan:CHANNEL"),
         (
             "[controller.stkf]\nlambda_max = 0.5\n",
             "controller.stkf.lambda_max: Input should be greater than or equal to 1",
@@ -35,7 +36,7 @@ def test_shipped_config_equals_embedded_defaults() -> None:
         ("[controller.smc]\nepsilon = nan\n", "controller.smc.epsilon: Input should be a finite number"),
         (
             "[supervision]\npose_hold_s = 1.0\npose_fault_s = 0.5\n",
-            "supervision: Value error, pose_fault_s must exceed",
+            "supervision: pose_fault_s must exceed",
         ),
         ("robot = 'a b'\n", "robot: String should match pattern"),
         ("[loop\n", "(syntax)"),
@@ -61,6 +62,7 @@ def test_missing_file_is_a_clear_error(tmp_path: Path) -> None:
 def test_relative_paths_are_relative_to_the_file(tmp_path: Path) -> None:
     (tmp_path / "sub").mkdir()
     f = tmp_path / "sub" / "c.toml"
+    (tmp_path / "sub" / "drive.eds").write_bytes((CONFIG_DIR / "youbot_drive.eds").read_bytes())
     f.write_text("[canopen]\ndrive_eds = 'drive.eds'\n")
     assert load_daemon_config(f).canopen.drive_eds == tmp_path / "sub" / "drive.eds"
 

@@ -37,8 +37,8 @@ from tests.emulator_fixtures import (
     tpdo1,
     tpdo2,
 )
-from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
-from youbot_hil.messages import SimFault
+from youbot_hil.protocol.messages import SimFault
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
 from youbot_hil.topology import vcan_available
 
 MASTER_HB_COB = 0x700 + 0x7F

@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from firmware_sim.offline import OfflineSpec, run_offline
+from firmware_sim.evaluation.offline import OfflineSpec, run_offline
 from tests.stack import Frame, Stack, wait_until
-from youbot_hil.config import DaemonConfig
 from youbot_hil.control.controller import ControllerParams
 from youbot_hil.control.trajectory import Circle
-from youbot_hil.hardware.cia402 import CMD_QUICK_STOP
-from youbot_hil.hardware.youbot import ARM_NODE_IDS, DRIVE_NODE_IDS
+from youbot_hil.protocol.cia402 import CMD_QUICK_STOP
+from youbot_hil.protocol.youbot import ARM_NODE_IDS, DRIVE_NODE_IDS
+from youbot_hil.system.config import DaemonConfig
 
 PERIOD = 0.005
 STALL_MARGIN = 0.25  # s: one VM stall on top of a limit

@@ -34,6 +34,8 @@ from typing import Any
 
 import pytest
 
+from youbot_hil.infra.settings import data_file
+
 REPO = Path(__file__).resolve().parent.parent
 DEPLOY = REPO / "deploy"
 UNIT_DIR = DEPLOY / "systemd"
@@ -288,7 +290,7 @@ def test_every_shipped_toml_is_checked() -> None:
 
 
 def test_production_config_is_tighter_than_the_bench_default() -> None:
-    from youbot_hil.config import load_daemon_config
+    from youbot_hil.system.config import load_daemon_config
 
     prod = load_daemon_config(ETC / "youbot.toml")
     bench = load_daemon_config(REPO / "configs" / "youbot.toml")
@@ -307,7 +309,7 @@ def test_production_config_is_tighter_than_the_bench_default() -> None:
 
 def test_shipped_configs_keep_zenoh_local_and_name_installed_eds() -> None:
     from firmware_sim.config import load_emulator_config
-    from youbot_hil.config import load_daemon_config
+    from youbot_hil.system.config import load_daemon_config
 
     sim = load_emulator_config(ETC / "firmware-sim.toml")
     assert sim.can.bus == "socketcan:vcan0"
@@ -319,8 +321,8 @@ def test_shipped_configs_keep_zenoh_local_and_name_installed_eds() -> None:
     for cfg in cfgs:
         assert cfg.zenoh.mode == "client" and cfg.zenoh.listen == [] and cfg.zenoh.user in ("daemon", "recorder")
     eds = [p for c in cfgs[:2] for p in (c.canopen.drive_eds, c.canopen.pose_eds)] + [sim.drive_eds, sim.pose_eds]
-    for p in eds:
-        assert p.parent == Path("/opt/youbot-hil/share/eds") and (REPO / "configs" / p.name).is_file(), p
+    for p in eds:  # the package's own EDS files, wherever pip put them
+        assert p == data_file(p.name) and p.read_bytes() == (REPO / "configs" / p.name).read_bytes(), p
 
 
 # ---------------------------------------------------------------- router config
@@ -363,7 +365,7 @@ def write(path: Path, text: str) -> Path:
 
 
 def test_router_config_rules(tmp_path: Path) -> None:
-    from youbot_hil.router import RouterConfigError, load_router_config
+    from youbot_hil.system.router import RouterConfigError, load_router_config
 
     users = write(tmp_path / "users.txt", "operator:x\n")
     bare = load_router_config(write(tmp_path / "a.json5", '{ mode: "peer" }'))

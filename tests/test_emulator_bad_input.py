@@ -24,7 +24,7 @@ from tests.emulator_fixtures import (
     ticks,
     tpdo1,
 )
-from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
 
 UPLOAD_1000 = bytes([0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0])  # expedited upload request of 0x1000:00
 UPLOAD_1018_1 = bytes([0x40, 0x18, 0x10, 0x01, 0, 0, 0, 0])

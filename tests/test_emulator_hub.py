@@ -22,7 +22,7 @@ from firmware_sim.bus import serve_bus
 from firmware_sim.config import load_emulator_config
 from firmware_sim.emulator import Emulator
 from tests.emulator_fixtures import ALL_NODE_IDS, LIVENESS_S, TPDOS_PER_SYNC, EmulatorThread
-from youbot_hil.hardware.youbot import DRIVE_NODE_IDS
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS
 
 Key = tuple[int, bool, bytes]
 N_SYNC = 40

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from youbot_hil.infra.sdnotify import SdNotifier
 from youbot_hil.manager.lifecycle import Lifecycle, State, TransitionError
-from youbot_hil.manager.sdnotify import SdNotifier
 from youbot_hil.manager.timing import LoopStats
-from youbot_hil.messages import EstimatorTelemetry, StateTelemetry
-from youbot_hil.telemetry import estimator_json, state_json
+from youbot_hil.protocol.messages import EstimatorTelemetry, StateTelemetry
+from youbot_hil.protocol.telemetry import EstimatorDoc, StateDoc, estimator_json, state_json
 
 
 def test_lifecycle_allows_only_the_documented_transitions() -> None:
@@ -36,18 +36,56 @@ def test_lifecycle_allows_only_the_documented_transitions() -> None:
     assert len(heard) == lc.transitions == 5
 
 
+def _state_doc(v3: list[float], v8: list[float]) -> StateDoc:
+    return {
+        "k": 3,
+        "t": 1.5,
+        "stamp": 1e9,
+        "lifecycle": "active",
+        "phase": "tracking",
+        "controller": "stkf",
+        "setpoint_seq": 7,
+        "traj_t": 0.2,
+        "chi": v3,
+        "chi_d": v3,
+        "e": v3,
+        "s": v3,
+        "G": v3,
+        "omega": v8,
+        "q": v8,
+        "late_us": 1.0,
+        "compute_us": 2.0,
+        "latency_us": 3.0,
+    }
+
+
+def _estimator_doc(J: list[list[float]], hk: list[float | None]) -> EstimatorDoc:
+    return {
+        "k": 3,
+        "t": 1.5,
+        "stamp": 1e9,
+        "estimator": "stkf",
+        "J": J,
+        "lam": 1.2,
+        "trace_p": 0.5,
+        "innovation": [0.1, -0.2, 0.55],
+        "hk_eig": hk,
+        "frozen": False,
+        "rejected": 2,
+    }
+
+
 def test_telemetry_payloads_validate_against_their_models() -> None:
-    v3, v8 = np.array([0.1, -0.2, 0.55]), np.arange(8, dtype=float) / 10
-    payload = state_json(3, 1.5, 1e9, "active", "tracking", "stkf", 7, 0.2, v3, v3, v3, v3, v3, v8, v8, 1.0, 2.0, 3.0)
-    StateTelemetry.model_validate_json(payload)
-    J = np.arange(24, dtype=float).reshape(3, 8)
-    est = estimator_json(3, 1.5, 1e9, "stkf", J, 1.2, 0.5, v3, (0.1, 0.9), False, 2)
+    v3, v8 = [0.1, -0.2, 0.55], (np.arange(8, dtype=float) / 10).tolist()
+    StateTelemetry.model_validate_json(state_json(_state_doc(v3, v8)))
+    J = np.arange(24, dtype=float).reshape(3, 8).tolist()
+    est = estimator_json(_estimator_doc(J, [0.1, 0.9]))
     assert EstimatorTelemetry.model_validate_json(est).J[2][7] == 23.0
     assert EstimatorTelemetry.model_validate_json(est).rejected == 2
-    nan = estimator_json(3, 1.5, 1e9, "broyden", J, 1.0, 0.0, v3, (float("nan"), float("nan")), True, 0)
+    nan = estimator_json(_estimator_doc(J, [None, None]))
     assert EstimatorTelemetry.model_validate_json(nan).hk_eig == (None, None)
     with pytest.raises(ValueError):  # a non-finite state is never put on the wire
-        state_json(3, 1.5, 1e9, "active", "tracking", "stkf", 7, 0.2, v3 * np.nan, v3, v3, v3, v3, v8, v8, 1, 2, 3)
+        state_json(_state_doc([float("nan")] * 3, v8))
 
 
 def test_sdnotify_sends_to_the_socket_and_reads_the_watchdog_interval(tmp_path: Path) -> None:
@@ -89,7 +127,8 @@ def test_master_walks_every_drive_state_to_its_target_on_the_emulated_state_mach
     """The master's controlword rule against the emulator's CiA 402 machine: from any state
     (but Fault, which needs a reset) it reaches Switched On and Operation Enabled."""
     from firmware_sim.cia402 import PowerDriveSystem
-    from youbot_hil.hardware.cia402 import State, controlword_towards
+    from youbot_hil.hardware.drive_states import controlword_towards
+    from youbot_hil.protocol.cia402 import State
 
     starts = [State.SWITCH_ON_DISABLED, State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED]
     for target in (State.SWITCHED_ON, State.OPERATION_ENABLED):

@@ -6,8 +6,9 @@ import numpy as np
 
 from firmware_sim.model import PAPER_HOME, YoubotKinematics
 from firmware_sim.plant import Plant, PlantParams
-from youbot_hil.hardware.base_kinematics import Odometry, twist_to_wheels_matrix, wheels_to_twist_matrix
-from youbot_hil.hardware.joint_space import JointSpace
+from youbot_hil.hardware.odometry import Odometry
+from youbot_hil.protocol.joint_space import JointSpace
+from youbot_hil.protocol.mecanum import twist_to_wheels_matrix, wheels_to_twist_matrix
 
 
 def _numeric_jacobian(k: YoubotKinematics, base: np.ndarray, th: np.ndarray) -> np.ndarray:

@@ -26,11 +26,12 @@ import zenoh
 from mcap.reader import make_reader
 
 from firmware_sim.hub import HubBus, SocketcandHub
-from youbot_hil.analysis import jacobian_rel_error
 from youbot_hil.bench import record as bench_record
 from youbot_hil.cli.main import main as cli_main
-from youbot_hil.config import ZenohConfig
-from youbot_hil.messages import EstimatorTelemetry, StateTelemetry
+from youbot_hil.evaluation.analysis import jacobian_rel_error
+from youbot_hil.infra.zenoh_session import ZenohConfig, json_encoding, open_session
+from youbot_hil.protocol.keys import Keys
+from youbot_hil.protocol.messages import EstimatorTelemetry, StateTelemetry
 from youbot_hil.record.history import recorded_run
 from youbot_hil.record.inspect import inspect
 from youbot_hil.record.reader import Recording
@@ -38,9 +39,6 @@ from youbot_hil.record.recorder import connect_config, status_key
 from youbot_hil.record.replay import replay
 from youbot_hil.record.schemas import CAN_TOPIC, INVALID_TOPIC, LOG_TOPIC, CanFrame, InvalidPayload
 from youbot_hil.topology import BIN, free_port, wait_until
-from youbot_hil.transport.keys import Keys
-from youbot_hil.transport.session import open_session
-from youbot_hil.transport.zenoh_io import json_encoding
 
 logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
 

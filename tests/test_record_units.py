@@ -14,8 +14,10 @@ import pytest
 import zenoh
 from pydantic import BaseModel
 
-from youbot_hil.config import CONFIG_DIR, ZenohConfig
-from youbot_hil.messages import Event, schemas
+from youbot_hil.infra.settings import DATA_DIR as CONFIG_DIR
+from youbot_hil.infra.zenoh_session import ZenohConfig, build_config
+from youbot_hil.protocol.keys import Keys
+from youbot_hil.protocol.messages import Event, schemas
 from youbot_hil.record.export import candump_line
 from youbot_hil.record.reader import Recording, RecordingFormatError
 from youbot_hil.record.recorder import Recorder, RecorderEvents, RecorderLoop, RecordOptions, StopRequest, status_key
@@ -36,8 +38,6 @@ from youbot_hil.record.schemas import (
     models_by_key,
 )
 from youbot_hil.record.sink import McapSink, RecordingError, output_base, part_path
-from youbot_hil.transport.keys import Keys
-from youbot_hil.transport.session import build_config
 
 FRAMES = [
     can.Message(arbitration_id=0x181, is_extended_id=False, data=b"\x01\x02", timestamp=1.8e9 + 0.123456),

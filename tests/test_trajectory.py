@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 
-from youbot_hil.control.trajectory import Circle, PointToPoint, Sequenced, Waypoints, start_of, with_approach
+from youbot_hil.control.tracking import LimitsConfig, trajectory
+from youbot_hil.control.trajectory import Circle, Hold, PointToPoint, Sequenced, Waypoints, start_of, with_approach
+from youbot_hil.protocol.messages import Setpoint
 
 
 def _sample(traj, t):
@@ -70,3 +73,15 @@ def test_approach_prefix_only_when_far() -> None:
     assert isinstance(far, Sequenced)
     assert np.allclose(_sample(far, 0.0)[0], [0.2, 0.0, 0.65])
     assert np.allclose(_sample(far, far.first.duration)[0], start_of(c))
+
+
+def test_admitted_setpoints_become_trajectories_with_an_approach() -> None:
+    here = np.array([0.2, 0.0, 0.65])
+    sp = Setpoint.model_validate_json(json.dumps({"seq": 7, "target": {"kind": "circle"}}))
+    traj = trajectory(sp, here, LimitsConfig())
+    assert isinstance(traj, Sequenced) and isinstance(traj.first, PointToPoint)
+    p, v = np.zeros(3), np.zeros(3)
+    traj.sample(0.0, p, v)
+    assert np.allclose(p, here)
+    hold = Setpoint.model_validate_json(b'{"target": {"kind": "hold"}}')
+    assert isinstance(trajectory(hold, here, LimitsConfig()), Hold)

@@ -84,7 +84,9 @@ BAD = [
     ("setpoint", b'{"target": {"kind": "pose"}}', "Field required"),
     ("setpoint", b'{"target": {"kind": "hold"}, "sneaky": 1}', "Extra inputs"),
     ("setpoint", b'{"target": {"kind": "pose", "position": [0, 7, 0.5]}}', "outside the workspace"),
-    ("setpoint", b'{"target": {"kind": "hold"}, "pad": "' + b"x" * 1_000_000 + b'"}', "exceeds 65536"),
+    # over the daemon's limit but under its Zenoh session's cap (128 KiB): refused, unparsed; a larger
+    # one is not reassembled by Zenoh at all (tests/test_hostile.py)
+    ("setpoint", b'{"target": {"kind": "hold"}, "pad": "' + b"x" * 100_000 + b'"}', "exceeds 65536"),
     ("cmd", b'{"command": "selfdestruct"}', "invalid command"),
     ("setpoint", b"{not json at all", "Invalid JSON"),
     ("setpoint/extra", b'{"target": {"kind": "hold"}}', "unknown key"),

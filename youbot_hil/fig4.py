@@ -15,8 +15,8 @@ matplotlib.use("Agg")  # files only: no display on robots, benches or CI
 
 import matplotlib.pyplot as plt
 
-from youbot_hil.analysis import RunHistory
-from youbot_hil.hardware.youbot import OMEGA_NAMES
+from youbot_hil.evaluation.analysis import RunHistory
+from youbot_hil.protocol.youbot import OMEGA_NAMES
 
 
 def plot_fig4(history: RunHistory, path: Path, title: str = "") -> Path:

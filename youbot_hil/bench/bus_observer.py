@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import can
 
-from youbot_hil.hardware.bus import open_bus
+from youbot_hil.infra.canbus import open_bus
 
 
 @dataclass

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from youbot_hil.analysis import last_lap, tracking_metrics
+from youbot_hil.evaluation.analysis import last_lap, tracking_metrics
 from youbot_hil.record.history import recorded_run
 from youbot_hil.record.reader import Recording
 from youbot_hil.tools.client import ToolClient, ToolError

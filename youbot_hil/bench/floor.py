@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from youbot_hil.manager.clock import sleep_until
+from youbot_hil.infra.clock import sleep_until
 
 
 def run(rate: float, seconds: float, fifo: bool) -> dict[str, float | int | str]:

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from youbot_hil.bench import procstat
 from youbot_hil.bench.floor import Beside
+from youbot_hil.infra import procfs
 from youbot_hil.tools.client import ToolClient
 from youbot_hil.topology import Topology, wait_until
 
@@ -66,7 +66,7 @@ def run(
             tool.setpoint({"kind": "circle", "radius": 0.5, "height": 0.55, "laps": 1000, "duration": 20_000})
             wait_until(lambda: tool.status_field("phase") == "tracking", 60, "tracking")
             procs = {p.name: p for p in topo.procs}
-            start = {n: procstat.sample(p.pid) for n, p in procs.items()}
+            start = {n: procfs.sample(p.pid) for n, p in procs.items()}
             rss_series: dict[str, list[tuple[float, float]]] = {n: [] for n in procs}
             floor = Beside(rate, seconds, tmp / "floor.json", fifo)
             t0 = time.monotonic()
@@ -78,10 +78,10 @@ def run(
                 if now >= next_rss:
                     next_rss = now + 1.0
                     for n, p in procs.items():
-                        if (s := procstat.sample(p.pid)) is not None:
+                        if (s := procfs.sample(p.pid)) is not None:
                             rss_series[n].append((now - t0, s.rss_mb))
             wall = time.monotonic() - t0
-            end = {n: procstat.sample(p.pid) for n, p in procs.items()}
+            end = {n: procfs.sample(p.pid) for n, p in procs.items()}
             fl = floor.result()
             status = tool.status()
     finally:
@@ -128,10 +128,10 @@ def run(
 
 
 def _process_report(
-    a: procstat.Sample | None, b: procstat.Sample | None, wall: float, rss: list[tuple[float, float]]
+    a: procfs.Sample | None, b: procfs.Sample | None, wall: float, rss: list[tuple[float, float]]
 ) -> dict[str, float | None]:
     return {
-        "cpu_pct": procstat.cpu_pct(a, b, wall) if a and b else None,
+        "cpu_pct": procfs.cpu_pct(a, b, wall) if a and b else None,
         "rss_mb_start": a.rss_mb if a else None,
         "rss_mb_end": b.rss_mb if b else None,
         "rss_growth_pct": _growth(rss),

@@ -27,16 +27,14 @@ import can
 import zenoh
 from mcap.reader import make_reader
 
-from youbot_hil.bench import procstat
-from youbot_hil.config import ZenohConfig
-from youbot_hil.hardware.bus import open_bus
-from youbot_hil.manager.clock import sleep_until
-from youbot_hil.messages import EstimatorTelemetry, StateTelemetry, TimingTelemetry
+from youbot_hil.infra import procfs
+from youbot_hil.infra.canbus import open_bus
+from youbot_hil.infra.clock import sleep_until
+from youbot_hil.infra.zenoh_session import ZenohConfig, json_encoding, open_session
+from youbot_hil.protocol.keys import Keys
+from youbot_hil.protocol.messages import EstimatorTelemetry, StateTelemetry, TimingTelemetry
 from youbot_hil.record.recorder import status_key
 from youbot_hil.topology import BIN, Topology, free_port, wait_until
-from youbot_hil.transport.keys import Keys
-from youbot_hil.transport.session import open_session
-from youbot_hil.transport.zenoh_io import json_encoding
 
 ROBOT: Final = "bench"
 ESTIMATOR_EVERY: Final = 10  #: the shipped config's decimations (configs/youbot.toml [telemetry])
@@ -165,9 +163,9 @@ def _settle(gen: Generator, expect: int, timeout_s: float = 30.0) -> int:
 def _measure(gen: Generator, pid: int, rate_hz: float, seconds: float) -> dict[str, Any]:
     before = _written(gen.recorder_status())
     sent0 = gen.sent
-    a = procstat.sample(pid)
+    a = procfs.sample(pid)
     wall = gen.run(rate_hz, seconds)
-    b = procstat.sample(pid)
+    b = procfs.sample(pid)
     sent = gen.sent - sent0
     written = _settle(gen, before + sent) - before
     if a is None or b is None:
@@ -179,7 +177,7 @@ def _measure(gen: Generator, pid: int, rate_hz: float, seconds: float) -> dict[s
         "sent": sent,
         "written": written,
         "lost": max(0, sent - written),
-        "cpu_pct": procstat.cpu_pct(a, b, wall),
+        "cpu_pct": procfs.cpu_pct(a, b, wall),
         "rss_mb": b.rss_mb,
     }
 
@@ -211,12 +209,12 @@ def run(
         rec = topo.spawn("record", [str(BIN / "youbot-hil"), "record", *where, "-o", str(mcap_path), "--overwrite"])
         wait_until(lambda: gen is not None and gen.events.try_recv() is not None, 30.0, "the recorder")
         time.sleep(0.5)
-        start = procstat.sample(rec.pid)
+        start = procfs.sample(rec.pid)
         time.sleep(2.0)
-        idle_end = procstat.sample(rec.pid)
+        idle_end = procfs.sample(rec.pid)
         assert start is not None and idle_end is not None
         out["rss_mb_start"] = start.rss_mb
-        out["idle_cpu_pct"] = procstat.cpu_pct(start, idle_end, 2.0)
+        out["idle_cpu_pct"] = procfs.cpu_pct(start, idle_end, 2.0)
         say(f"recorder up, idle {out['idle_cpu_pct']:.1f} % CPU")
         nominal = [_measure(gen, rec.pid, rate_hz, window_s) for _ in range(windows)]
         say(f"nominal: {[round(w['cpu_pct'], 1) for w in nominal]} % CPU")
@@ -224,7 +222,7 @@ def run(
         for m in multipliers:
             levels.append({"multiplier": m, **_measure(gen, rec.pid, rate_hz * m, window_s)})
             say(f"x{m:g}: {levels[-1]['msgs_per_s']:.0f} msg/s, lost {levels[-1]['lost']}")
-        end = procstat.sample(rec.pid)
+        end = procfs.sample(rec.pid)
         out["rss_mb_end"] = end.rss_mb if end is not None else None
         status = gen.recorder_status()
         code = rec.stop(30.0)

@@ -10,7 +10,7 @@ from typing import Any
 
 
 def _config_check(args: argparse.Namespace) -> int:
-    from youbot_hil.config import ConfigError, load_daemon_config
+    from youbot_hil.system.config import ConfigError, load_daemon_config
 
     try:
         cfg = load_daemon_config(Path(args.file))
@@ -23,8 +23,8 @@ def _config_check(args: argparse.Namespace) -> int:
 
 
 def _schema(args: argparse.Namespace) -> int:
-    from youbot_hil.config import DaemonConfig
-    from youbot_hil.messages import schemas
+    from youbot_hil.protocol.messages import schemas
+    from youbot_hil.system.config import DaemonConfig
 
     out = {"config": {"DaemonConfig": DaemonConfig.model_json_schema()}, "messages": schemas()}
     if args.name:
@@ -67,7 +67,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from youbot_hil.manager.daemon import run
+    from youbot_hil.system.daemon import run
 
     return run(Path(args.config) if args.config else None, args.robot)
 

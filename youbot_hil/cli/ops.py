@@ -11,8 +11,8 @@ from typing import Any
 
 
 def _router(args: argparse.Namespace) -> int:
-    from youbot_hil import logs
-    from youbot_hil.router import RouterConfigError, load_router_config, serve
+    from youbot_hil.infra import logs
+    from youbot_hil.system.router import RouterConfigError, load_router_config, serve
 
     try:
         rc = load_router_config(

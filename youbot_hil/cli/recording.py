@@ -16,8 +16,8 @@ MB = 1024 * 1024
 
 
 def _record(args: argparse.Namespace) -> int:
-    from youbot_hil.config import ConfigError, load_daemon_config
     from youbot_hil.record.recorder import RecordOptions, run
+    from youbot_hil.system.config import ConfigError, load_daemon_config
 
     config_path = Path(args.config) if args.config else None
     try:
@@ -123,11 +123,11 @@ def _plot(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     import can
 
-    from youbot_hil.hardware.bus import open_bus
+    from youbot_hil.infra.canbus import open_bus
+    from youbot_hil.infra.zenoh_session import SessionError, open_session
     from youbot_hil.record.reader import RecordingFormatError
     from youbot_hil.record.recorder import connect_config
     from youbot_hil.record.replay import replay
-    from youbot_hil.transport.session import SessionError, open_session
 
     if not args.zenoh_connect and not args.can:
         print("youbot-hil replay: nowhere to replay to: give --zenoh-connect and/or --can", file=sys.stderr)

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any, get_args
 
-from youbot_hil.messages import CommandName, ControllerChoice
+from youbot_hil.protocol.messages import CommandName, ControllerChoice
 
 
 def _common(p: argparse.ArgumentParser) -> None:

@@ -1,7 +1,8 @@
-"""The hardware interface: the youBot as 8 joint-space velocities and SI feedback.
+"""The hardware interface: the youBot as SI feedback in and 8 joint-space velocities out.
 
-``youbot`` holds the drive-level numbers (gears, encoders, wheel geometry) a driver needs;
-``base_kinematics`` and ``joint_space`` convert between the controller's 8 inputs and the 9
-drives; ``bus`` opens the CAN bus from configuration; ``canopen_master`` and ``driver``
-speak CANopen to the drives and the pose sensor.
+``interface`` is the seam the manager sees (Feedback, DriveCommand, the Hardware protocol);
+``youbot_can`` implements it over CANopen: ``frames`` (SYNC, TPDOs, RPDOs, EMCY, heartbeats on a
+python-can bus), ``drive_states`` (the master's side of CiA 402), ``canopen_master`` (bring-up by
+NMT and SDO), ``odometry`` (the base pose from the wheel encoders). Above it nothing sees a
+controlword, an increment or a COB-ID.
 """

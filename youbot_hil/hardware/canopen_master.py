@@ -13,19 +13,21 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
 
 import canopen
 import structlog
+from canopen import objectdictionary as odmod
+from pydantic import Field, field_validator, model_validator
 
-from youbot_hil.config import CanopenConfig
-from youbot_hil.hardware.canopen_ids import NMT_COB, RPDO_BASE, TPDO_BASE, NmtCommand
-from youbot_hil.hardware.pdo import DRIVE_RPDOS, DRIVE_TPDOS, POSE_TPDOS
-from youbot_hil.hardware.youbot import DRIVE_NODE_IDS, MASTER_NODE_ID, POSE_NODE_ID
+from youbot_hil.hardware.interface import NodeIdentity
+from youbot_hil.infra.settings import DataPath, Section, data_file
+from youbot_hil.protocol.canopen import NMT_COB, RPDO_BASE, TPDO_BASE, NmtCommand, Send, SendOnlyNetwork
+from youbot_hil.protocol.eds import DRIVE_OBJECTS, POSE_OBJECTS, load_eds
+from youbot_hil.protocol.pdo import DRIVE_RPDOS, DRIVE_TPDOS, POSE_TPDOS
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, MASTER_NODE_ID, POSE_NODE_ID
 
 log = structlog.get_logger("youbot_hil.canopen")
-Send = Callable[[int, bytes], None]
 
 DEVICE_PROFILE_DRIVE = 402
 DEVICE_PROFILE_SENSOR = 404
@@ -33,52 +35,67 @@ ABORT_QUICK_STOP = 3  # 0x6007: quick stop when the master's heartbeat is lost
 MODE_CSV = 9
 
 
+class CanopenConfig(Section):
+    """CANopen network management: EDS files, heartbeats, boot-up, SDO."""
+
+    drive_eds: DataPath = Field(data_file("youbot_drive.eds"), description="EDS of the 9 drives")
+    pose_eds: DataPath = Field(data_file("youbot_pose_sensor.eds"), description="EDS of the pose sensor")
+    master_heartbeat_ms: int = Field(50, ge=10, le=10_000, description="the master's own heartbeat (node 0x7F)")
+    node_heartbeat_ms: int = Field(50, ge=10, le=10_000, description="0x1017 written to every node")
+    node_heartbeat_timeout_ms: int = Field(
+        400, ge=20, le=60_000, description="master's consumer time for each node's heartbeat"
+    )
+    drive_master_timeout_ms: int = Field(
+        400, ge=20, le=60_000, description="0x1016 written to the drives: their consumer time for the master"
+    )
+    boot_timeout_s: float = Field(5.0, gt=0.0, le=120.0, description="wait for each node's boot-up after NMT reset")
+    sdo_timeout_s: float = Field(0.5, gt=0.0, le=10.0)
+    enable_timeout_s: float = Field(1.0, gt=0.0, le=30.0, description="wait for the CiA 402 state to follow")
+
+    @field_validator("drive_eds")
+    @classmethod
+    def _drive_eds(cls, v: Path) -> Path:
+        load_eds(v, 1, DRIVE_OBJECTS)  # EdsError (a ValueError) with the file and the reason
+        return v
+
+    @field_validator("pose_eds")
+    @classmethod
+    def _pose_eds(cls, v: Path) -> Path:
+        load_eds(v, POSE_NODE_ID, POSE_OBJECTS)
+        return v
+
+    def object_dictionaries(self) -> dict[int, odmod.ObjectDictionary]:
+        """Every node's object dictionary, from the two EDS files (parsed once)."""
+        ods = {nid: load_eds(self.drive_eds, nid, DRIVE_OBJECTS) for nid in DRIVE_NODE_IDS}
+        ods[POSE_NODE_ID] = load_eds(self.pose_eds, POSE_NODE_ID, POSE_OBJECTS)
+        return ods
+
+    @model_validator(mode="after")
+    def _times(self) -> CanopenConfig:
+        if self.node_heartbeat_timeout_ms <= self.node_heartbeat_ms:
+            raise ValueError("node_heartbeat_timeout_ms must exceed node_heartbeat_ms")
+        if self.drive_master_timeout_ms <= self.master_heartbeat_ms:
+            raise ValueError("drive_master_timeout_ms must exceed master_heartbeat_ms")
+        return self
+
+
 class BringUpError(RuntimeError):
     """The network could not be brought up; the message names the node and the step."""
-
-
-@dataclass(frozen=True)
-class NodeIdentity:
-    """What a node said about itself (0x1000, 0x1008, 0x1018)."""
-
-    node_id: int
-    device_type: int
-    name: str
-    vendor: int
-    product: int
-    revision: int
-    serial: int
-
-
-class _MasterNetwork(canopen.Network):
-    """The canopen library's network, sending through the driver's bus (and its lock)."""
-
-    def __init__(self, send: Send) -> None:
-        super().__init__(bus=None)
-        self._send = send
-
-    def send_message(self, can_id: int, data: Any, remote: bool = False) -> None:
-        """SDO requests of the library go out through the driver."""
-        self._send(can_id, bytes(data))
 
 
 class CanopenMaster:
     """Brings up the 9 drives and the pose sensor; ``configure`` blocks (call it from a worker)."""
 
-    def __init__(self, send: Send, cfg: CanopenConfig) -> None:
+    def __init__(self, send: Send, cfg: CanopenConfig, ods: dict[int, odmod.ObjectDictionary]) -> None:
         self.cfg = cfg
         self._send = send
-        self.network = _MasterNetwork(send)
-        self.drives = {nid: self._add(nid, cfg.drive_eds) for nid in DRIVE_NODE_IDS}
-        self.pose = self._add(POSE_NODE_ID, cfg.pose_eds)
-        self.nodes: dict[int, canopen.RemoteNode] = {**self.drives, POSE_NODE_ID: self.pose}
+        self.network = SendOnlyNetwork(send)
+        self.nodes: dict[int, canopen.RemoteNode] = {nid: self._add(nid, od) for nid, od in ods.items()}
+        self.drives = {nid: self.nodes[nid] for nid in DRIVE_NODE_IDS}
         self._booted = {nid: threading.Event() for nid in self.nodes}
 
-    def _add(self, node_id: int, eds: Any) -> canopen.RemoteNode:
-        try:
-            node = self.network.add_node(node_id, str(eds))
-        except (OSError, ValueError, KeyError) as err:
-            raise BringUpError(f"cannot read EDS {eds}: {err}") from err
+    def _add(self, node_id: int, od: odmod.ObjectDictionary) -> canopen.RemoteNode:
+        node = self.network.add_node(node_id, od)
         node.sdo.RESPONSE_TIMEOUT = self.cfg.sdo_timeout_s
         node.sdo.MAX_RETRIES = 2
         return node

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from youbot_hil.analysis import Array, RunHistory, TrackingMetrics, jacobian_rel_error, tracking_metrics
-from youbot_hil.messages import EstimatorTelemetry, SimTruth, StateTelemetry
+from youbot_hil.evaluation.analysis import Array, RunHistory, TrackingMetrics, jacobian_rel_error, tracking_metrics
+from youbot_hil.protocol.messages import EstimatorTelemetry, SimTruth, StateTelemetry
 from youbot_hil.record.reader import Recording
 from youbot_hil.record.schemas import schema_name
 

@@ -33,10 +33,12 @@ import structlog
 import zenoh
 from pydantic import BaseModel, ValidationError
 
-from youbot_hil import __version__, logs
-from youbot_hil.config import DaemonConfig, ZenohConfig
-from youbot_hil.hardware.bus import open_bus
-from youbot_hil.messages import Event, EventKind
+from youbot_hil import __version__
+from youbot_hil.infra import logs
+from youbot_hil.infra.canbus import open_bus
+from youbot_hil.infra.zenoh_session import SessionError, ZenohConfig, json_encoding, open_session, tool_config
+from youbot_hil.protocol.keys import Keys
+from youbot_hil.protocol.messages import Event, EventKind
 from youbot_hil.record.schemas import (
     ANY_JSON,
     ANY_JSON_SCHEMA,
@@ -56,9 +58,7 @@ from youbot_hil.record.schemas import (
     schema_name,
 )
 from youbot_hil.record.sink import ChannelDef, McapSink, RecordingError, output_base
-from youbot_hil.transport.keys import Keys
-from youbot_hil.transport.session import SessionError, open_session, tool_config
-from youbot_hil.transport.zenoh_io import json_encoding
+from youbot_hil.system.config import DaemonConfig
 
 log = structlog.get_logger("youbot_hil.record")
 

@@ -19,10 +19,10 @@ from pathlib import Path
 import can
 import zenoh
 
-from youbot_hil.manager.clock import sleep_until
+from youbot_hil.infra.clock import sleep_until
+from youbot_hil.protocol.keys import PREFIX, Keys, robot_of
 from youbot_hil.record.reader import Recording
 from youbot_hil.record.schemas import CAN_TOPIC, INVALID_TOPIC, RECORDER_TOPICS, can_message
-from youbot_hil.transport.keys import PREFIX, Keys, robot_of
 
 
 @dataclass

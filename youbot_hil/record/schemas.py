@@ -1,6 +1,6 @@
 """What a recording's channels carry: topics, schemas, and the fast encoders of the recorder.
 
-Zenoh keys keep their wire model (youbot_hil.messages); the recorder adds three channels of its
+Zenoh keys keep their wire model (youbot_hil.protocol.messages); the recorder adds three channels of its
 own, defined here as pydantic models like every wire message: raw CAN frames (``/can``),
 payloads that failed validation (``/invalid``, kept byte for byte) and Foxglove's well-known
 ``foxglove.Log`` (``/log``) so events show in Foxglove's log panel. A channel's MCAP schema is
@@ -18,7 +18,8 @@ from typing import Any, Final
 import can
 from pydantic import BaseModel, ConfigDict, Field
 
-from youbot_hil.messages import (
+from youbot_hil.protocol.keys import Keys
+from youbot_hil.protocol.messages import (
     Command,
     EstimatorTelemetry,
     Event,
@@ -29,7 +30,6 @@ from youbot_hil.messages import (
     Status,
     TimingTelemetry,
 )
-from youbot_hil.transport.keys import Keys
 
 CAN_TOPIC: Final = "/can"
 LOG_TOPIC: Final = "/log"

@@ -19,9 +19,8 @@ from typing import Any
 
 import zenoh
 
-from youbot_hil.transport.keys import ALIVE_ALL, Keys, robot_of
-from youbot_hil.transport.session import open_session, tool_config
-from youbot_hil.transport.zenoh_io import json_encoding
+from youbot_hil.infra.zenoh_session import json_encoding, open_session, tool_config
+from youbot_hil.protocol.keys import ALIVE_ALL, Keys, robot_of
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 

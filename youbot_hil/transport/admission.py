@@ -1,44 +1,45 @@
 """Admission of inbound setpoints and commands: nothing reaches the loop unvalidated.
 
-A payload passes, in this order: the per-key rate limit (a token bucket; estop is exempt),
-the size limit, JSON and the pydantic model (known fields only, right types, finite numbers),
-then the configured limits (every point inside the workspace box, speed and acceleration).
-The outcome is the model, or a Rejection with the reason the daemon publishes as an event.
-Admitted setpoints become control trajectories here (with a speed-limited approach).
+A payload passes, in this order: the size cap, the per-key rate limit (a token bucket), the one
+decoding path of protocol.inbound (bounded JSON, no duplicate keys, strict types, known fields
+only, finite numbers), then the configured limits (every point inside the workspace box, speed
+and acceleration). The outcome is the model, or a Rejection with the reason the daemon publishes
+as an event. Only an estop is exempt from the rate limit, and only a payload that decodes as
+exactly one estop: the command is classified after parsing, never by looking for a word in it.
 Pure: no Zenoh, no clock of its own (``now`` is passed in).
 """
 
 from __future__ import annotations
 
 import itertools
-import json
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydantic import ValidationError
+from pydantic import Field
 
-from youbot_hil.config import LimitsConfig, SetpointsConfig
-from youbot_hil.control.trajectory import Circle, Hold, PointToPoint, Trajectory, Waypoints, with_approach
-from youbot_hil.messages import (
-    CircleSetpoint,
-    Command,
-    HoldSetpoint,
-    PoseSetpoint,
-    Setpoint,
-    WaypointsSetpoint,
-)
+from youbot_hil.control.tracking import LimitsConfig
+from youbot_hil.infra.settings import Section
+from youbot_hil.protocol.inbound import Rejection, decode, quoted_key
+from youbot_hil.protocol.messages import CircleSetpoint, Command, PoseSetpoint, Setpoint, WaypointsSetpoint
+
+ESTOP_MAX_BYTES = 256  #: a command this small is parsed before the rate limit, to let an estop through
 
 
-@dataclass(frozen=True)
-class Rejection:
-    """Why an inbound message was not used."""
+class SetpointsConfig(Section):
+    """Admission of inbound setpoints and commands."""
 
-    key: str
-    reason: str
-    size: int
-    rate_limited: bool = False
-    seq: int | None = None  # the sender's sequence number, when the payload still had one
+    max_payload_bytes: int = Field(65_536, ge=256, le=16_777_216)
+    rate_limit_hz: float = Field(50.0, gt=0.0, description="per key; excess messages are rejected")
+    rate_burst: int = Field(10, ge=1, description="messages allowed at once before the rate limit applies")
+    max_waypoints: int = Field(1000, ge=1, le=100_000)
+    queue_capacity: int = Field(64, ge=1, le=4096, description="ring channel size per key")
+    max_per_cycle: int = Field(
+        8, ge=1, le=4096, description="messages handled per key and cycle; the rest are dropped and counted"
+    )
+    stream_timeout_s: float | None = Field(
+        None, gt=0.0, description="hold once no setpoint arrived for this long (None: keep the last one)"
+    )
 
 
 @dataclass
@@ -64,25 +65,6 @@ class TokenBucket:
         return False
 
 
-def _seq_of(payload: bytes) -> int | None:
-    """Best effort: the ``seq`` of a payload that failed validation, so the sender learns why."""
-    try:
-        doc = json.loads(payload)
-    except (ValueError, UnicodeDecodeError):
-        return None
-    seq = doc.get("seq") if isinstance(doc, dict) else None
-    return seq if isinstance(seq, int) and not isinstance(seq, bool) else None
-
-
-def _first_errors(err: ValidationError, n: int = 3) -> str:
-    parts = []
-    for e in err.errors()[:n]:
-        loc = ".".join(str(p) for p in e["loc"]) or "(message)"
-        parts.append(f"{loc}: {e['msg']}")
-    more = len(err.errors()) - n
-    return "; ".join(parts) + (f"; and {more} more" if more > 0 else "")
-
-
 class Admission:
     """Validates payloads for one robot's setpoint and cmd keys."""
 
@@ -94,56 +76,78 @@ class Admission:
         self.rejected = 0
         self.rate_limited = 0
 
-    def _bucket(self, key: str) -> TokenBucket:
+    def _limited(self, key: str, now: float) -> bool:
         b = self._buckets.get(key)
         if b is None:
+            if len(self._buckets) >= 64:  # keys are the daemon's own few; never grow with a sender's
+                self._buckets.clear()
             b = self._buckets[key] = TokenBucket(self.cfg.rate_limit_hz, self.cfg.rate_burst)
-        return b
+        return not b.take(now)
 
-    def _reject(self, key: str, reason: str, payload: bytes, rate_limited: bool = False) -> Rejection:
+    def _reject(self, r: Rejection) -> Rejection:
         self.rejected += 1
-        if rate_limited:
-            self.rate_limited += 1
-            return Rejection(key, reason, len(payload), rate_limited)
-        return Rejection(key, reason, len(payload), rate_limited, _seq_of(payload[: self.cfg.max_payload_bytes]))
+        self.rate_limited += r.rate_limited
+        return r
 
-    def _pre(self, key: str, payload: bytes, now: float, exempt: bool) -> Rejection | None:
-        size = len(payload)
-        if not exempt and not self._bucket(key).take(now):
-            return self._reject(key, f"rate limit of {self.cfg.rate_limit_hz:g}/s exceeded", payload, rate_limited=True)
-        if size > self.cfg.max_payload_bytes:
-            return self._reject(key, f"payload of {size} bytes exceeds {self.cfg.max_payload_bytes}", payload[:0])
-        return None
+    def oversized(self, key: str, size: int) -> Rejection:
+        """A payload over the size cap (refused before it is copied or parsed)."""
+        limit = self.cfg.max_payload_bytes
+        return self._reject(Rejection(quoted_key(key), f"payload of {size} bytes exceeds {limit}", size))
+
+    def _too_big(self, key: str, payload: bytes) -> Rejection | None:
+        return self.oversized(key, len(payload)) if len(payload) > self.cfg.max_payload_bytes else None
+
+    def _rate(self, key: str, payload: bytes) -> Rejection:
+        return self._reject(
+            Rejection(quoted_key(key), f"rate limit of {self.cfg.rate_limit_hz:g}/s exceeded", len(payload), True)
+        )
 
     def command(self, key: str, payload: bytes, now: float) -> Command | Rejection:
-        """A command, or why not. estop is never rate-limited."""
-        exempt = b'"estop"' in payload[:256]
-        pre = self._pre(key, payload, now, exempt)
-        if pre is not None:
-            return pre
-        try:
-            cmd = Command.model_validate_json(payload)
-        except ValidationError as err:
-            return self._reject(key, f"invalid command: {_first_errors(err)}", payload)
-        if (cmd.command == "controller") != (cmd.controller is not None):
-            return self._reject(key, "'controller' is given with, and only with, command = controller", payload)
+        """A command, or why not. Only a payload that decodes as one estop skips the rate limit."""
+        if (big := self._too_big(key, payload)) is not None:
+            return big
+        got: Command | Rejection | None = None
+        if len(payload) <= ESTOP_MAX_BYTES:
+            got = decode(Command, key, payload, self.cfg.max_payload_bytes)
+            if isinstance(got, Command) and got.command == "estop":
+                self.accepted += 1
+                return got
+        if self._limited(key, now):
+            return self._rate(key, payload)
+        if got is None:
+            got = decode(Command, key, payload, self.cfg.max_payload_bytes)
+        if isinstance(got, Rejection):
+            return self._reject(got)
+        if (got.command == "controller") != (got.controller is not None):
+            return self._reject(
+                Rejection(
+                    quoted_key(key),
+                    "'controller' is given with, and only with, command = controller",
+                    len(payload),
+                    seq=got.seq,
+                )
+            )
         self.accepted += 1
-        return cmd
+        return got
 
     def setpoint(self, key: str, payload: bytes, now: float) -> Setpoint | Rejection:
         """A setpoint, or why not."""
-        pre = self._pre(key, payload, now, exempt=False)
-        if pre is not None:
-            return pre
-        try:
-            sp = Setpoint.model_validate_json(payload)
-        except ValidationError as err:
-            return self._reject(key, f"invalid setpoint: {_first_errors(err)}", payload)
+        if (big := self._too_big(key, payload)) is not None:
+            return big
+        if self._limited(key, now):
+            return self._rate(key, payload)
+        sp = decode(Setpoint, key, payload, self.cfg.max_payload_bytes)
+        if isinstance(sp, Rejection):
+            return self._reject(sp)
         problem = self.check_limits(sp)
         if problem is not None:
-            return self._reject(key, problem, payload)
+            return self._reject(Rejection(quoted_key(key), problem, len(payload), seq=sp.seq))
         self.accepted += 1
         return sp
+
+    def unknown(self, key: str, payload_size: int) -> Rejection:
+        """A message on a key below setpoint/ or cmd/: never a setpoint or a command."""
+        return self._reject(Rejection(quoted_key(key), "unknown key (expected …/setpoint or …/cmd)", payload_size))
 
     def _inside(self, p: tuple[float, float, float] | np.ndarray, what: str) -> str | None:
         lo, hi = self.limits.workspace_min, self.limits.workspace_max
@@ -199,18 +203,3 @@ class Admission:
                         i = int(acc.argmax()) + 1
                         return f"waypoint {i}: acceleration {acc[i - 1]:.3g} m/s^2 exceeds {lim.max_accel:g} m/s^2"
         return None
-
-    def trajectory(self, sp: Setpoint, chi_now: np.ndarray) -> Trajectory:
-        """The control trajectory for an admitted setpoint, starting where the tool is now."""
-        t = sp.target
-        lim = self.limits
-        traj: Trajectory
-        if isinstance(t, HoldSetpoint):
-            return Hold(chi_now)
-        if isinstance(t, CircleSetpoint):
-            traj = Circle(center=t.center, radius=t.radius, height=t.height, laps=t.laps, duration=t.duration)
-        elif isinstance(t, PoseSetpoint):
-            return PointToPoint(chi_now, np.asarray(t.position), v_max=t.speed, a_max=lim.max_accel)
-        else:
-            traj = Waypoints([w.t for w in t.points], [w.position for w in t.points])
-        return with_approach(traj, chi_now, lim.approach_speed, lim.approach_accel, lim.approach_tolerance)

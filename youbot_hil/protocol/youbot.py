@@ -18,13 +18,13 @@ LENGTH_LEFT_TO_RIGHT = 0.30  #: m, youbot_driver lengthBetweenFrontWheels
 ARM_SPEED_LIMIT = math.pi / 2.0  #: rad/s per arm joint
 ARM_MOUNT = (0.143, 0.0, 0.046)  #: m, arm base in the base frame (youbot_description)
 
-WHEEL_NAMES = ("wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr")  #: youbot_driver's order
 ARM_NAMES = ("arm_1", "arm_2", "arm_3", "arm_4", "arm_5")
-DRIVE_NAMES = WHEEL_NAMES + ARM_NAMES
-WHEEL_NODE_IDS = (1, 2, 3, 4)
+WHEEL_NODE_IDS = (1, 2, 3, 4)  #: front-left, front-right, rear-left, rear-right (youbot_driver's order)
 ARM_NODE_IDS = (5, 6, 7, 8, 9)
 DRIVE_NODE_IDS = WHEEL_NODE_IDS + ARM_NODE_IDS
+N_DRIVES = len(DRIVE_NODE_IDS)
 POSE_NODE_ID = 0x20
+NODE_ORDER = (*DRIVE_NODE_IDS, POSE_NODE_ID)  #: every node the master supervises, in one fixed order
 MASTER_NODE_ID = 0x7F
 OMEGA_NAMES = ("vx", "vy", "wz", *ARM_NAMES)  #: the controller's 8 inputs, in order
 

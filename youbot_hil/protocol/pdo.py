@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 from canopen import objectdictionary as odmod
 
-from youbot_hil.hardware.canopen_ids import RPDO_BASE, TPDO_BASE
+from youbot_hil.protocol.canopen import RPDO_BASE, TPDO_BASE
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, POSE_NODE_ID
 
 Entry = tuple[int, int]  # (index, subindex)
 
@@ -73,3 +74,17 @@ def tpdo_codec(od: odmod.ObjectDictionary, node_id: int, number: int, entries: t
 def rpdo_codec(od: odmod.ObjectDictionary, node_id: int, number: int, entries: tuple[Entry, ...]) -> PdoCodec:
     """Codec of a receive PDO (master to node)."""
     return PdoCodec(node_id, number, RPDO_BASE[number - 1] + node_id, entries, _struct_for(od, entries))
+
+
+def cycle_frame_sizes(drive_od: odmod.ObjectDictionary, pose_od: odmod.ObjectDictionary) -> list[int]:
+    """Data bytes of every frame of one cycle of this plan: SYNC, each drive's RPDOs and TPDOs, the pose.
+
+    Raises ValueError when the EDS cannot carry the plan (an entry not mappable or of a type a
+    PDO of this plan cannot carry).
+    """
+    sizes = [0]  # SYNC
+    for nid in DRIVE_NODE_IDS:
+        sizes += [rpdo_codec(drive_od, nid, n, e).fmt.size for n, e in DRIVE_RPDOS]
+        sizes += [tpdo_codec(drive_od, nid, n, e).fmt.size for n, e in DRIVE_TPDOS]
+    sizes += [tpdo_codec(pose_od, POSE_NODE_ID, n, e).fmt.size for n, e in POSE_TPDOS]
+    return sizes

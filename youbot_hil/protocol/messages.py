@@ -72,9 +72,14 @@ SetpointBody = Annotated[CircleSetpoint | PoseSetpoint | WaypointsSetpoint | Hol
 class Setpoint(Wire):
     """What ``…/setpoint`` carries."""
 
-    seq: int = Field(0, ge=0, description="sender's sequence number")
+    seq: int = Field(0, ge=0, description="sender's sequence number: the daemon's event about it names it")
     stamp: float = Field(0.0, ge=0.0, description="sender's wall-clock time (s)")
     target: SetpointBody
+    queue: bool = Field(
+        False,
+        description="also take it while inactive: it starts when tracking begins after the next activate "
+        "(leaving active drops it)",
+    )
 
 
 CommandName = Literal["activate", "deactivate", "estop", "reset", "controller"]
@@ -86,8 +91,8 @@ class Command(Wire):
 
     command: CommandName
     controller: ControllerChoice | None = Field(None, description="with command = controller")
-    seq: int = Field(0, ge=0)
-    stamp: float = Field(0.0, ge=0.0)
+    seq: int = Field(0, ge=0, description="sender's sequence number: the daemon's event about it names it")
+    stamp: float = Field(0.0, ge=0.0, description="sender's wall-clock time (s)")
 
 
 # ---------------------------------------------------------------- outbound: telemetry, events, status
@@ -156,6 +161,10 @@ class TimingTelemetry(Wire):
         default_factory=dict, description="node -> TPDOs that never came (2 per SYNC less those received)"
     )
     tx_errors: int
+    inbound_dropped: int = Field(0, description="inbound messages over the per-cycle budget, dropped unread")
+    inbound_ring_full: int = Field(
+        0, description="drains that found an inbound ring full (Zenoh may have dropped samples before them)"
+    )
 
 
 EventKind = Literal["lifecycle", "fault", "rejected", "warning", "info", "recovered"]

@@ -11,6 +11,17 @@ import sys
 from typing import Literal
 
 import structlog
+from pydantic import Field
+
+from youbot_hil.infra.settings import Section
+
+
+class LoggingConfig(Section):
+    """structlog output."""
+
+    level: Literal["debug", "info", "warning", "error"] = "info"
+    format: Literal["auto", "json", "console"] = Field("auto", description="auto: console on a TTY, else JSON lines")
+
 
 _LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}
 

@@ -2,17 +2,16 @@
 
 omega = (vx, vy, wz, 5 arm joint rates) becomes 4 wheel + 5 arm joint velocities; 9 drive
 angle deltas over one period become the omega that was actually executed, which the
-estimator pairs with Delta chi (eq. 2 uses measured joint increments). Used by the CAN
-driver and by any other hardware interface (the offline runner plays one).
+estimator pairs with Delta chi (eq. 2 uses measured joint increments). Used by every hardware
+interface: the CAN driver's and the emulator's simulated one.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from youbot_hil.hardware.base_kinematics import Array, twist_to_wheels_matrix, wheels_to_twist_matrix
-
-N_DRIVES = 9
+from youbot_hil.protocol.mecanum import Array, twist_to_wheels_matrix, wheels_to_twist_matrix
+from youbot_hil.protocol.youbot import N_DRIVES
 
 
 class JointSpace:

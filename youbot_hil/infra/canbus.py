@@ -14,6 +14,9 @@ from typing import Literal
 from urllib.parse import urlsplit
 
 import can
+from pydantic import Field, field_validator
+
+from youbot_hil.infra.settings import Section
 
 Kind = Literal["socketcan", "socketcand", "virtual"]
 
@@ -44,6 +47,27 @@ def parse_bus_spec(spec: str) -> BusSpec:
     if sep and channel and kind in ("socketcan", "virtual"):
         return BusSpec(kind, channel=channel)  # type: ignore[arg-type]
     raise ValueError(f"{spec!r}: expected socketcan:CHANNEL, socketcand://HOST:PORT or virtual:NAME")
+
+
+class CanConfig(Section):
+    """Where the CAN bus is; only this module looks inside ``bus``."""
+
+    bus: str = Field(
+        "socketcand://127.0.0.1:29536",
+        description="socketcan:CHANNEL | socketcand://HOST:PORT | virtual:NAME",
+    )
+    bitrate: int = Field(1_000_000, ge=10_000, le=1_000_000, description="classical CAN bitrate, bit/s")
+    ignore_bus_budget: bool = Field(
+        False,
+        description="allow a cycle rate above what the bitrate carries (only for buses without bit timing: "
+        "the socketcand hub, vcan)",
+    )
+
+    @field_validator("bus")
+    @classmethod
+    def _bus(cls, v: str) -> str:
+        parse_bus_spec(v)  # ValueError with the reason
+        return v
 
 
 def open_bus(spec: str | BusSpec, connect_timeout_s: float = 1.0) -> can.BusABC:

@@ -26,7 +26,7 @@ from typing import Any
 import structlog
 import zenoh
 
-from youbot_hil.manager.sdnotify import SdNotifier
+from youbot_hil.infra.sdnotify import SdNotifier
 
 #: where the router listens when neither the file nor --listen names an endpoint
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)

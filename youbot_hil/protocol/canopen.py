@@ -2,11 +2,17 @@
 
 The predefined connection set gives every node its COB-IDs from its node ID; the NMT and
 heartbeat state codes and the emergency error codes are the standard's (CiA 301, CiA 402).
+``SendOnlyNetwork`` is the canopen library's Network for a side that owns its bus itself: the
+master's SDO client and the emulator's SDO servers both send through a function of theirs.
 """
 
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
+from typing import Any
+
+import canopen
 
 NMT_COB = 0x000
 SYNC_COB = 0x080
@@ -52,7 +58,9 @@ class EmcyCode(enum.IntEnum):
 
 EMCY_NAMES = {c.value: c.name.lower() for c in EmcyCode}
 
-# SDO abort codes used by the emulated servers (CiA 301 table 22)
+# SDO abort codes (CiA 301 table 22)
+SDO_ABORT_COMMAND = 0x05040001  # client/server command specifier not valid
+SDO_ABORT_WRITE_ONLY = 0x06010001
 SDO_ABORT_NOT_IN_OD = 0x06020000
 SDO_ABORT_SUBINDEX = 0x06090011
 SDO_ABORT_READ_ONLY = 0x06010002
@@ -62,9 +70,29 @@ SDO_ABORT_RANGE_HIGH = 0x06090031
 SDO_ABORT_RANGE_LOW = 0x06090032
 SDO_ABORT_CANNOT_MAP = 0x06040041
 SDO_ABORT_PDO_LENGTH = 0x06040042
+SDO_ABORT_GENERAL = 0x08000000
 SDO_ABORT_STATE = 0x08000022
 
 
 def emcy_name(code: int) -> str:
     """A readable name of an EMCY error code."""
     return EMCY_NAMES.get(code, f"0x{code:04X}")
+
+
+Send = Callable[[int, bytes], None]
+
+
+class SendOnlyNetwork(canopen.Network):
+    """canopen's Network with no bus of its own: what the library sends goes to ``send``.
+
+    Received frames are handed to it by the owner of the bus (``notify``), so one thread reads
+    the bus and the library never opens it.
+    """
+
+    def __init__(self, send: Send) -> None:
+        super().__init__(bus=None)
+        self._send = send
+
+    def send_message(self, can_id: int, data: Any, remote: bool = False) -> None:
+        """The library's outgoing frames (SDO requests or responses)."""
+        self._send(can_id, bytes(data))

@@ -47,3 +47,15 @@ def sleep_until(deadline: float) -> None:
         rc = _clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ctypes.byref(ts), None)
         if rc != errno.EINTR:
             return
+
+
+class SystemClock:
+    """The clocks of a process that runs in real time: CLOCK_MONOTONIC, the wall clock, absolute sleep.
+
+    The loop takes its time from a clock object, so that the offline runner can drive the very
+    same loop on simulated time.
+    """
+
+    monotonic = staticmethod(time.monotonic)
+    wall = staticmethod(time.time)
+    sleep_until = staticmethod(sleep_until)

@@ -1,0 +1,163 @@
+"""The simulated youBot as a hardware component, in process: what the CAN hardware would report.
+
+It implements youbot_hil's Hardware interface over the emulator's plant, the way the bus would
+deliver it: at each read (a SYNC) the drives apply the velocities written in the last cycle (an
+RPDO received before SYNC k is applied at SYNC k), the encoders are sampled and quantised to
+increments, the pose sensor's sample gets its noise and its 10 um resolution; drives reach
+Operation Enabled one cycle after they are asked to, and a quick stop takes effect at once.
+Heartbeats are always fresh and no frame is ever lost: the bus itself is what the emulator
+process adds. Used by the offline runner, so its figures are the daemon's cycle against the model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from firmware_sim.model import Array, YoubotKinematics
+from firmware_sim.plant import Plant
+from youbot_hil.evaluation.offline import SimClock
+from youbot_hil.hardware.interface import BringUp, DriveCommand, Feedback
+from youbot_hil.protocol.canopen import NmtState
+from youbot_hil.protocol.cia402 import STATE_BITS, State
+from youbot_hil.protocol.joint_space import JointSpace
+from youbot_hil.protocol.youbot import DRIVE_TICKS_PER_RAD, N_DRIVES, NODE_ORDER
+
+
+class SimulatedYoubot:
+    """The plant behind the Hardware interface; physics stepped at physics_hz between reads."""
+
+    def __init__(
+        self,
+        plant: Plant,
+        clock: SimClock,
+        period: float,
+        physics_hz: float = 1000.0,
+        pose_noise_m: float = 0.0,
+        pose_resolution_m: float = 1e-5,
+        seed: int = 0,
+    ) -> None:
+        self.plant = plant
+        self.nominal = YoubotKinematics()  #: what an oracle of the nominal model believes
+        self.clock = clock
+        self.period = period
+        self.substeps = max(1, round(physics_hz * period))
+        self.pose_noise_m = pose_noise_m
+        self.pose_resolution_m = pose_resolution_m
+        self.rng = np.random.default_rng(seed)
+        self.feedback = Feedback()
+        self.js = JointSpace()
+        self._tpr = np.asarray(DRIVE_TICKS_PER_RAD)
+        self._pending = np.zeros(N_DRIVES)  # written this cycle, applied at the next SYNC
+        self._enabled = False
+        self._enable_asked = False
+        self._t = clock.monotonic()
+        self._angles = self._encoders()
+        self._J_true = np.zeros((3, 8))
+        self._J_nominal = np.zeros((3, 8))
+        self.reads = 0
+
+    # ------------------------------------------------------------------ evaluation only
+
+    def true_jacobian(self) -> Array:
+        """The world's Jacobian now (it changes with a link change)."""
+        return self.plant.jacobian(self._J_true)
+
+    def nominal_jacobian(self) -> Array:
+        """The nominal model's Jacobian at the current state (what an oracle that keeps the model knows)."""
+        st = self.plant.state
+        return self.nominal.jacobian(st.base, st.angle[4:], self._J_nominal)
+
+    # ------------------------------------------------------------------ Hardware
+
+    def open(self) -> None:
+        """Nothing to open."""
+
+    def begin_bring_up(self) -> None:
+        """Nothing to configure: every node is there."""
+
+    def bring_up_result(self) -> BringUp | None:
+        """Configured at once."""
+        return BringUp(True, "simulated")
+
+    def cancel_bring_up(self) -> None:
+        """Nothing runs."""
+
+    def serve(self, until: float) -> None:
+        """No bus to serve."""
+
+    def read(self, deadline: float) -> Feedback:
+        """SYNC: advance the world to now, apply the last command, sample encoders and pose."""
+        now = self.clock.monotonic()
+        steps = max(0, round((now - self._t) / (self.period / self.substeps)))
+        dt = self.period / self.substeps
+        for _ in range(steps):
+            self.plant.step(dt)
+        self._t = now
+        self.plant.target[...] = self._pending if self._enabled else 0.0
+        self._enabled = self._enable_asked
+        angles = self._encoders()
+        fb = self.feedback
+        np.subtract(angles, self._angles, out=self.js.drive_velocity)
+        self._angles = angles
+        self.js.omega_from_deltas(self.js.drive_velocity, self.period)
+        fb.omega[...] = self.js.omega_measured
+        fb.chi[...] = self._pose()
+        fb.t_sync = now
+        fb.complete = fb.pose_fresh = fb.paired = True
+        fb.latency_s = 0.0
+        st = self.plant.state
+        fb.q[:3] = st.base
+        fb.q[3:] = angles[4:]
+        state = State.OPERATION_ENABLED if self._enabled else State.SWITCHED_ON
+        fb.drive_state[:] = [state] * N_DRIVES
+        fb.statusword[:] = [STATE_BITS[state]] * N_DRIVES
+        fb.enabled, fb.stopped = self._enabled, not self._enabled
+        fb.received[:] = [True] * len(NODE_ORDER)
+        fb.heartbeat_t[:] = [now] * len(NODE_ORDER)
+        fb.nmt_state[:] = [NmtState.OPERATIONAL] * len(NODE_ORDER)
+        self.reads += 1
+        return fb
+
+    def write(self, command: DriveCommand, omega: Array) -> None:
+        """The next SYNC's velocities: omega's while enabled, else zero; ENABLE takes one cycle."""
+        self._enable_asked = command is DriveCommand.ENABLE
+        if command is not DriveCommand.ENABLE:
+            self._enabled = False  # a quick stop or a disable acts at once
+        if command is DriveCommand.ENABLE and self._enabled and np.all(np.isfinite(omega)):
+            self._pending[...] = self.js.drives_from_omega(omega)
+        else:
+            self._pending[...] = 0.0
+
+    def shutdown(self) -> None:
+        """Stop the drives."""
+        self._enabled = self._enable_asked = False
+        self.plant.target[...] = 0.0
+
+    def close(self) -> None:
+        """Nothing to close."""
+
+    def frame_counts(self) -> tuple[int, int]:
+        """No frames: 20 per read in, 10 out, as the bus would carry them."""
+        return 20 * self.reads, 10 * self.reads
+
+    def missed_frames(self) -> dict[int, int]:
+        """None missed."""
+        return dict.fromkeys(NODE_ORDER, 0)
+
+    def lost_frames(self) -> dict[int, int]:
+        """None lost."""
+        return dict.fromkeys(NODE_ORDER, 0)
+
+    # ------------------------------------------------------------------ sensors
+
+    def _encoders(self) -> Array:
+        angles: Array = np.round(self.plant.state.angle * self._tpr) / self._tpr
+        return angles
+
+    def _pose(self) -> Array:
+        chi = self.plant.chi()
+        if self.pose_noise_m > 0.0:
+            chi = chi + self.rng.normal(0.0, self.pose_noise_m, 3)
+        q = self.pose_resolution_m
+        out: Array = np.round(chi / q) * q
+        return out

@@ -1,0 +1,201 @@
+"""The offline runner: the daemon's own control loop on simulated time, with no bus and no Zenoh.
+
+It runs ``manager.loop.ControlLoop`` (the very loop of ``youbot-hil run``: its lifecycle,
+inputs, supervision, tracking, controller and telemetry) against a hardware component it is
+given (dependency injection: the emulator's simulated youBot, which youbot_hil never imports),
+on a clock whose sleep only moves time forward. An operator script activates the robot and sends
+one setpoint once the probe is done; the run's history is rebuilt from the loop's own state
+telemetry, as a recording's is. So offline figures come from the daemon's cycle, faster than
+real time.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from youbot_hil.evaluation.analysis import Array, RunHistory
+from youbot_hil.hardware.interface import Hardware
+from youbot_hil.manager.loop import ControlLoop
+from youbot_hil.manager.settings import ManagerSettings
+from youbot_hil.protocol.inbound import Rejection
+from youbot_hil.protocol.messages import Command, Setpoint
+
+
+class QuietLog:
+    """A logger that says nothing: offline runs report through their result, not the log."""
+
+    def __getattr__(self, level: str) -> Callable[..., None]:
+        return lambda *args, **kwargs: None
+
+
+class SimClock:
+    """Simulated time: sleeping to a deadline jumps there."""
+
+    def __init__(self, t0: float = 1000.0, wall0: float = 1.8e9) -> None:
+        self.t = t0
+        self._wall = wall0 - t0
+
+    def monotonic(self) -> float:
+        """Now (s)."""
+        return self.t
+
+    def wall(self) -> float:
+        """Now, as a wall-clock time (s since the epoch)."""
+        return self._wall + self.t
+
+    def sleep_until(self, deadline: float) -> None:
+        """Jump to the deadline (never back)."""
+        self.t = max(self.t, deadline)
+
+
+class ScriptInbound:
+    """Admitted messages handed to the loop at its next cycle (what Zenoh and admission would deliver)."""
+
+    def __init__(self) -> None:
+        self.queue: list[Command | Setpoint | Rejection] = []
+        self.dropped = 0
+        self.ring_full = 0
+
+    def drain(self, now: float) -> list[Command | Setpoint | Rejection]:
+        """Everything queued since the last cycle."""
+        out, self.queue = self.queue, []
+        return out
+
+
+@dataclass
+class MemoryOutbound:
+    """What the loop publishes, kept in memory: state telemetry decoded, events decoded."""
+
+    states: list[dict[str, Any]] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    estimator_payloads: int = 0
+
+    def state(self, payload: bytes) -> None:
+        """…/telemetry/state."""
+        self.states.append(json.loads(payload))
+
+    def estimator(self, payload: bytes) -> None:
+        """…/telemetry/estimator (counted only)."""
+        self.estimator_payloads += 1
+
+    def timing(self, payload: bytes) -> None:
+        """…/telemetry/timing (not kept)."""
+
+    def event(self, payload: bytes) -> None:
+        """…/event."""
+        self.events.append(json.loads(payload))
+
+    def answer_status(self, payload: Callable[[], bytes]) -> int:
+        """Nobody asks offline."""
+        return 0
+
+
+#: called after every cycle with the loop and the time along the setpoint's trajectory proper
+#: (after its approach; None before the setpoint started): the scenario's hook
+CycleHook = Callable[[ControlLoop, float | None], None]
+
+
+@dataclass
+class _Script:
+    """The operator of an offline run: activate once inactive, send the setpoint once tracking."""
+
+    activated: bool = False
+    sent: bool = False
+    approach_s: float | None = None  #: from the daemon's event about the setpoint
+    probe_cycles: int = 0
+
+
+@dataclass
+class OfflineResult:
+    """The history of one run and what the loop said."""
+
+    history: RunHistory
+    states: list[dict[str, Any]]
+    events: list[dict[str, Any]]
+    cycles: int
+    probe_cycles: int
+    approach_s: float
+    wall_s: float
+    loop: ControlLoop
+
+
+def run(
+    settings: ManagerSettings,
+    hardware: Hardware,
+    clock: SimClock,
+    setpoint: Setpoint,
+    duration_s: float,
+    truth: Callable[[], Array] | None = None,
+    true_jacobian: Callable[[], Array] | None = None,
+    on_cycle: CycleHook | None = None,
+    timeout_s: float = 600.0,
+) -> OfflineResult:
+    """Bring up, activate, probe, follow ``setpoint`` for duration_s past its approach; the history.
+
+    ``truth``: the oracle's Jacobian (evaluation only); ``true_jacobian``: the world's, for the
+    Jacobian error of every cycle. ``timeout_s`` of simulated time ends a run that never gets there.
+    """
+    wall0 = time.perf_counter()
+    inbound, outbound = ScriptInbound(), MemoryOutbound()
+    loop = ControlLoop(settings, hardware, inbound, outbound, clock=clock, truth=truth, logger=QuietLog())
+    start = clock.monotonic()
+    rows: list[tuple[dict[str, Any], float]] = []  # (state telemetry, Jacobian error) on the trajectory
+    script = _Script()
+
+    def after_cycle() -> bool:
+        st = outbound.states[-1] if outbound.states else None
+        if st is None:
+            return clock.monotonic() - start > timeout_s
+        if st["lifecycle"] == "inactive" and not script.activated:
+            inbound.queue.append(Command(command="activate"))
+            script.activated = True
+        if st["phase"] == "probing":
+            script.probe_cycles += 1
+        if st["phase"] == "tracking" and not script.sent:
+            inbound.queue.append(setpoint)
+            script.sent = True
+        if script.approach_s is None:
+            for ev in outbound.events:
+                d = ev.get("detail") or {}
+                if d.get("seq") == setpoint.seq and "approach_s" in d:
+                    script.approach_s = float(d["approach_s"])
+        t_traj = None
+        if script.approach_s is not None and st["setpoint_seq"] == setpoint.seq:
+            t_traj = st["traj_t"] - script.approach_s
+            jerr = float("nan")
+            if true_jacobian is not None:
+                J = true_jacobian()
+                jerr = float(np.linalg.norm(loop.controller.estimator.J - J)) / max(float(np.linalg.norm(J)), 1e-12)
+            rows.append((st, jerr))
+        if on_cycle is not None:
+            on_cycle(loop, t_traj)
+        if st["lifecycle"] == "fault":
+            return True
+        return (t_traj is not None and t_traj >= duration_s) or clock.monotonic() - start > timeout_s
+
+    loop.run(until=after_cycle)
+    approach = script.approach_s or 0.0
+    hist = RunHistory(
+        t=np.array([r[0]["traj_t"] - approach for r in rows]),
+        chi=np.array([r[0]["chi"] for r in rows]).reshape(-1, 3),
+        chi_d=np.array([r[0]["chi_d"] for r in rows]).reshape(-1, 3),
+        G=np.array([r[0]["G"] for r in rows]).reshape(-1, 3),
+        omega=np.array([r[0]["omega"] for r in rows]).reshape(-1, 8),
+        jacobian_error=np.array([r[1] for r in rows]) if true_jacobian is not None else None,
+    )
+    return OfflineResult(
+        history=hist,
+        states=outbound.states,
+        events=outbound.events,
+        cycles=loop.k,
+        probe_cycles=script.probe_cycles,
+        approach_s=approach,
+        wall_s=time.perf_counter() - wall0,
+        loop=loop,
+    )

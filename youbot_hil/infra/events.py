@@ -1,0 +1,74 @@
+"""Events on ``…/event`` (or ``…/sim/event``): one builder and one publisher for every process.
+
+The daemon, the recorder and the emulator each announce what happens to them (transitions,
+faults, rejected inputs, injected faults) as ``Event`` messages with a per-source sequence number
+(so a missing one shows in a recording), mirrored as a structured log line. Events are reliable
+and express: a consumer may decide something on them, so they never wait behind telemetry, and
+``close`` waits for the last ones to leave before the session may be closed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import structlog
+import zenoh
+
+from youbot_hil.infra.zenoh_session import json_encoding
+from youbot_hil.protocol.messages import Event, EventKind
+
+Sink = Callable[[bytes], None]
+_LEVEL = {"fault": "error", "rejected": "warning", "warning": "warning"}
+LINGER_S = 0.3  #: after the last event, how long a closing publisher keeps its session's link busy
+
+
+def event_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher for events: reliable (congestion control BLOCK), high priority, express."""
+    return session.declare_publisher(
+        key,
+        encoding=json_encoding("Event"),
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.DATA_HIGH,
+        express=True,
+    )
+
+
+class EventLog:
+    """Numbers, builds, logs and hands on the events of one source."""
+
+    def __init__(self, sink: Sink, source: str, logger: Any = None, clock: Callable[[], float] = time.time) -> None:
+        self._sink = sink
+        self.source = source
+        self._log = logger if logger is not None else structlog.get_logger(f"youbot_hil.{source}")
+        self._clock = clock
+        self.seq = 0  #: the last sequence number used
+
+    def put(
+        self,
+        kind: EventKind,
+        message: str,
+        reason: str | None = None,
+        detail: dict[str, Any] | None = None,
+        lifecycle: str | None = None,
+        previous: str | None = None,
+    ) -> Event:
+        """Publish one event (and log it); returns it."""
+        self.seq += 1
+        ev = Event.model_validate(
+            {
+                "stamp": self._clock(),
+                "seq": self.seq,
+                "kind": kind,
+                "message": message,
+                "source": self.source,
+                "lifecycle": lifecycle,
+                "previous": previous,
+                "reason": reason,
+                "detail": detail or {},
+            }
+        )
+        getattr(self._log, _LEVEL.get(kind, "info"))(message, event_kind=kind, reason=reason, detail=detail or None)
+        self._sink(ev.model_dump_json().encode())
+        return ev

@@ -1,0 +1,152 @@
+"""What the daemon tells the world: telemetry each cycle, events, and the status queryable's answer.
+
+Telemetry is encoded on the hot path by protocol.telemetry (decimated as configured). Events go
+through one EventLog (sequence number, log line, payload). Rejections are rate-limited per key
+class, so a sender cannot make the daemon publish and log once per message: up to
+``REJECT_BURST`` events at once and ``REJECT_RATE`` a second per class, the rest summed up in one
+event a second (with the reasons counted); so are estops beyond the first of a cycle.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from pydantic import Field
+
+from youbot_hil.infra.events import EventLog
+from youbot_hil.infra.settings import Section
+from youbot_hil.protocol.inbound import Rejection
+from youbot_hil.protocol.messages import EventKind
+
+REJECT_BURST = 10  #: rejection events per key class published at once...
+REJECT_RATE = 10.0  #: ... and per second after that; the others are summed up
+SUMMARY_S = 1.0  #: how often summed-up rejections are published
+
+
+class TelemetryConfig(Section):
+    """Which telemetry goes out how often (1 = every cycle)."""
+
+    state_decimation: int = Field(1, ge=1, le=100_000)
+    estimator_decimation: int = Field(10, ge=1, le=100_000)
+    timing_decimation: int = Field(20, ge=1, le=100_000)
+    status_publish_s: float = Field(1.0, gt=0.0, description="period of the published status summary")
+
+
+class Outbound(Protocol):
+    """Where telemetry, events and status go (ZenohOutbound, or the offline runner's memory)."""
+
+    def state(self, payload: bytes) -> None: ...
+    def estimator(self, payload: bytes) -> None: ...
+    def timing(self, payload: bytes) -> None: ...
+    def event(self, payload: bytes) -> None: ...
+    def answer_status(self, payload: Callable[[], bytes]) -> int: ...
+
+
+class _Bucket:
+    def __init__(self, now: float) -> None:
+        self.tokens = float(REJECT_BURST)
+        self.last = now
+
+    def take(self, now: float) -> bool:
+        self.tokens = min(float(REJECT_BURST), self.tokens + (now - self.last) * REJECT_RATE)
+        self.last = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+
+def key_class(key: str) -> str:
+    """The class a key's rejections are counted in: setpoint, cmd, or unknown (below them)."""
+    tail = key.rsplit("/", 1)[-1]
+    return tail if tail in ("setpoint", "cmd") else "unknown"
+
+
+class Reporter:
+    """Events with their limits, and the payload builders the loop hands to Outbound."""
+
+    def __init__(self, outbound: Outbound, logger: Any, wall: Callable[[], float] = time.time) -> None:
+        self.out = outbound
+        self.events = EventLog(outbound.event, "daemon", logger, wall)
+        self._buckets: dict[str, _Bucket] = {}
+        self._limited: Counter[str] = Counter()  # rate-limited rejections since the last summary
+        self._summed: dict[str, Counter[str]] = {}  # other rejections over the event limit, by class
+        self._estops_summed = 0
+        self._estop_this_cycle = False
+        self._summary_at = -1e18
+        self.rejections_summed = 0  #: rejections reported in summaries, not one by one
+
+    def event(
+        self,
+        kind: EventKind,
+        message: str,
+        reason: str | None = None,
+        detail: dict[str, Any] | None = None,
+        lifecycle: str | None = None,
+        previous: str | None = None,
+    ) -> None:
+        """One event now."""
+        self.events.put(kind, message, reason, detail, lifecycle, previous)
+
+    def rejected(self, r: Rejection, now: float) -> None:
+        """A rejected input: its own event while the class is under its limit, else summed up."""
+        cls = key_class(r.key)
+        if r.rate_limited:  # a flood: never one event per message
+            self._limited[cls] += 1
+            self.rejections_summed += 1
+            return
+        bucket = self._buckets.get(cls)
+        if bucket is None:
+            bucket = self._buckets[cls] = _Bucket(now)
+        if bucket.take(now):
+            detail = {"key": r.key, "bytes": r.size, "seq": r.seq}
+            self.event("rejected", f"rejected input on {r.key}", reason=r.reason, detail=detail)
+            return
+        self._summed.setdefault(cls, Counter())[r.reason.split(":", 1)[0][:80]] += 1
+        self.rejections_summed += 1
+
+    def estop(self, seq: int, state: str, now: float) -> None:
+        """An estop: the first of a cycle is announced, the others of a flood summed up."""
+        bucket = self._buckets.get("estop")
+        if bucket is None:
+            bucket = self._buckets["estop"] = _Bucket(now)
+        if self._estop_this_cycle or not bucket.take(now):
+            self._estops_summed += 1
+            return
+        self._estop_this_cycle = True
+        self.event("info", "command estop accepted", detail={"command": "estop", "seq": seq, "state": state})
+        if state != "active":
+            self.event("info", "estop", reason="estop", detail={"state": state})
+
+    def flush(self, now: float) -> None:
+        """End of a cycle's inputs: publish the summaries that are due."""
+        self._estop_this_cycle = False
+        if now - self._summary_at < SUMMARY_S:
+            return
+        if not (self._limited or self._summed or self._estops_summed):
+            return
+        self._summary_at = now
+        for cls, n in self._limited.items():
+            self.event(
+                "rejected",
+                f"{n} messages rejected by the rate limit",
+                reason="rate limit",
+                detail={"count": n, "key_class": cls},
+            )
+        for cls, reasons in self._summed.items():
+            n = sum(reasons.values())
+            self.event(
+                "rejected",
+                f"{n} more rejected on …/{cls} (over {REJECT_RATE:g} rejection events/s)",
+                reason="too many rejections",
+                detail={"count": n, "key_class": cls, "reasons": dict(reasons.most_common(10))},
+            )
+        if self._estops_summed:
+            n = self._estops_summed
+            self.event("info", f"{n} more estops in the last second", reason="estop", detail={"count": n})
+        self._limited.clear()
+        self._summed.clear()
+        self._estops_summed = 0

@@ -1,0 +1,147 @@
+"""The loop's state as the world sees it: the telemetry of a cycle and the status queryable's answer.
+
+Read-only views of a ControlLoop: which numbers go into ``…/telemetry/state`` (every cycle),
+``…/telemetry/estimator`` and ``…/telemetry/timing`` (decimated) and ``…/status``. Kept apart from
+the loop so that the loop reads as read, update, write.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from youbot_hil import __version__
+from youbot_hil.manager.lifecycle import State
+from youbot_hil.protocol.messages import Status, TimingTelemetry
+from youbot_hil.protocol.telemetry import estimator_json, state_json
+
+if TYPE_CHECKING:
+    from youbot_hil.manager.loop import ControlLoop
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def publish_telemetry(loop: ControlLoop, now: float) -> None:
+    """This cycle's state telemetry, and the estimator's and the timing's when their turn comes."""
+    tel, k, st = loop.s.telemetry, loop.k, loop.lifecycle.state
+    if st is State.UNCONFIGURED:
+        return
+    stamp = loop.clock.wall()
+    ctrl, tr, fb, stats = loop.controller, loop.tracker, loop.hw.feedback, loop.stats
+    if k % tel.state_decimation == 0:
+        loop.out.state(
+            state_json(
+                {
+                    "k": k,
+                    "t": now,
+                    "stamp": stamp,
+                    "lifecycle": st.value,
+                    "phase": tr.phase,
+                    "controller": ctrl.name,
+                    "setpoint_seq": tr.seq,
+                    "traj_t": tr.t,
+                    "chi": fb.chi.tolist(),
+                    "chi_d": tr.chi_d.tolist(),
+                    "e": ctrl.e.tolist(),
+                    "s": ctrl.smc.s.tolist(),
+                    "G": ctrl.gains.G.tolist(),
+                    "omega": tr.omega.tolist(),
+                    "q": fb.q.tolist(),
+                    "late_us": stats.last_jitter_us,
+                    "compute_us": stats.last_compute_us,
+                    "latency_us": stats.last_latency_us,
+                }
+            )
+        )
+    if k % tel.estimator_decimation == 0:
+        est = ctrl.estimator
+        loop.out.estimator(
+            estimator_json(
+                {
+                    "k": k,
+                    "t": now,
+                    "stamp": stamp,
+                    "estimator": est.name,
+                    "J": est.J.tolist(),
+                    "lam": est.lam,
+                    "trace_p": est.trace_p,
+                    "innovation": est.innovation.tolist(),
+                    "hk_eig": [_finite(est.hk_eig[0]), _finite(est.hk_eig[1])],
+                    "frozen": est.frozen,
+                    "rejected": est.rejected,
+                }
+            )
+        )
+    if k % tel.timing_decimation == 0:
+        s = stats.summary()
+        inbound = loop.inputs.inbound
+        timing = TimingTelemetry(
+            k=k,
+            t=now,
+            stamp=stamp,
+            rate_hz=loop.s.loop.rate_hz,
+            period_us=loop.period * 1e6,
+            jitter_p50_us=s.jitter_p50_us,
+            jitter_p99_us=s.jitter_p99_us,
+            jitter_max_us=s.jitter_max_us,
+            compute_us=stats.last_compute_us,
+            compute_p99_us=s.compute_p99_us,
+            feedback_latency_us=s.latency_p50_us,
+            overruns=stats.overruns,
+            skipped_periods=stats.skipped,
+            missed_frames={str(n): c for n, c in loop.hw.missed_frames().items()},
+            lost_frames={str(n): c for n, c in loop.hw.lost_frames().items()},
+            tx_errors=fb.tx_error_cycles,
+            inbound_dropped=inbound.dropped,
+            inbound_ring_full=inbound.ring_full,
+        )
+        loop.out.timing(timing.model_dump_json().encode())
+
+
+def status(loop: ControlLoop) -> Status:
+    """What the status queryable answers."""
+    inputs, frames = loop.inputs, loop.hw.frame_counts()
+    return Status(
+        robot=loop.s.robot,
+        stamp=loop.clock.wall(),
+        lifecycle=loop.lifecycle.state.value,
+        phase=loop.tracker.phase,
+        controller=loop.controller.name,
+        faults=list(loop.lifecycle.faults),
+        counters={
+            **loop.counters.__dict__,
+            "estops": inputs.estops,
+            "setpoints_accepted": inputs.setpoints_accepted,
+            "commands_accepted": inputs.commands_accepted,
+            "rejected": inputs.rejected,
+            "rejections_summed": loop.reporter.rejections_summed,
+            "inbound_dropped": inputs.inbound.dropped,
+            "inbound_ring_full": inputs.inbound.ring_full,
+            "overruns": loop.stats.overruns,
+            "skipped_periods": loop.stats.skipped,
+            "frames_rx": frames[0],
+            "frames_tx": frames[1],
+        },
+        config={
+            **loop.s.summary,
+            "identities": [
+                {
+                    "node": n.node_id,
+                    "name": n.name,
+                    "vendor": f"0x{n.vendor:08X}",
+                    "product": f"0x{n.product:08X}",
+                    "revision": f"0x{n.revision:08X}",
+                    "serial": f"0x{n.serial:08X}",
+                }
+                for n in loop.identities
+            ],
+        },
+        version=__version__,
+    )
+
+
+def status_json(loop: ControlLoop) -> bytes:
+    """The status, encoded."""
+    return status(loop).model_dump_json().encode()
