@@ -14,10 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from firmware_sim.evaluation.offline import OfflineSpec, run_offline
-from youbot_hil.bench.circle_run import CircleRun
-from youbot_hil.bench.circle_run import run as run_circle
 from youbot_hil.control.controller import ControllerParams
 from youbot_hil.control.trajectory import Circle
+from youbot_hil.evaluation.circle_run import CircleRun
+from youbot_hil.evaluation.circle_run import run as run_circle
 
 CONTROLLERS = ("stkf", "oracle", "broyden", "fixed")
 

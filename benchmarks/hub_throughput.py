@@ -26,7 +26,7 @@ from typing import Any
 
 import can
 
-from firmware_sim.hub import SocketcandHub
+from firmware_sim.bus.hub import SocketcandHub
 
 MARK_ID = 0x7FF  # sent once after the run: receivers stop at it
 CLK_TCK = os.sysconf("SC_CLK_TCK")

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from youbot_hil.bench.floor import Beside
+from youbot_hil.evaluation.topology import YOUBOT_HIL, Topology, free_port, wait_until
 from youbot_hil.tools.client import ToolClient
-from youbot_hil.topology import BIN, Topology, free_port, wait_until
 
 
 def _router(tmp: Path) -> tuple[subprocess.Popen[bytes], str]:
@@ -31,7 +31,7 @@ def _router(tmp: Path) -> tuple[subprocess.Popen[bytes], str]:
         )
     )
     p = subprocess.Popen(
-        [str(BIN / "youbot-hil"), "router", "--config", str(cfg)],
+        [*YOUBOT_HIL, "router", "--config", str(cfg)],
         stdout=subprocess.DEVNULL,
         stderr=(tmp / "router.log").open("wb"),
     )

@@ -68,7 +68,7 @@ def _offline(argv: Sequence[str]) -> int:
     report = run_offline(spec)
     summary = report.summary()
     if a.plot:
-        from youbot_hil.fig4 import plot_fig4
+        from youbot_hil.evaluation.fig4 import plot_fig4
 
         plot_fig4(report.history, a.plot, title=f"offline: {a.controller}, {a.mode} mode, {a.rate:g} Hz")
         summary["plot"] = str(a.plot)
@@ -130,7 +130,7 @@ def _inject(argv: Sequence[str]) -> int:
 
 
 def _bench(argv: Sequence[str]) -> int:
-    from firmware_sim.bench import main as bench_main
+    from firmware_sim.evaluation.bench import main as bench_main
 
     return bench_main(argv)
 

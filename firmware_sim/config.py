@@ -10,7 +10,7 @@ from pathlib import Path
 
 from pydantic import Field, field_validator
 
-from firmware_sim.plant import PlantParams
+from firmware_sim.world.plant import PlantParams
 from youbot_hil.infra.canbus import CanConfig
 from youbot_hil.infra.logs import LoggingConfig
 from youbot_hil.infra.settings import ConfigPath, DataPath, Section, data_file, load_config

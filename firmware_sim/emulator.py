@@ -24,15 +24,15 @@ import can
 import numpy as np
 import structlog
 
-from firmware_sim.bustime import BusLoadMeter
-from firmware_sim.canopen_slave import EmulatorNetwork, SlaveNode
+from firmware_sim.bus.load import BusLoadMeter
 from firmware_sim.config import EmulatorConfig
-from firmware_sim.drive_node import DriveNode
 from firmware_sim.faults import FaultInjector
-from firmware_sim.model import YoubotKinematics
-from firmware_sim.plant import Plant
-from firmware_sim.pose_node import PoseSensorNode
-from youbot_hil.protocol.canopen import HEARTBEAT_BASE, NMT_COB, SDO_RX_BASE, SYNC_COB
+from firmware_sim.nodes.drive import DriveNode, error_register_for
+from firmware_sim.nodes.pose_sensor import PoseSensorNode
+from firmware_sim.nodes.slave import SlaveNode
+from firmware_sim.world.kinematics import YoubotKinematics
+from firmware_sim.world.plant import Plant
+from youbot_hil.protocol.canopen import HEARTBEAT_BASE, NMT_COB, SDO_RX_BASE, SYNC_COB, SendOnlyNetwork
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
 
 log = structlog.get_logger("firmware_sim.emulator")
@@ -72,7 +72,7 @@ class Emulator:
         self._on_truth = on_truth
         self.nominal = YoubotKinematics()
         self.plant = Plant(cfg.plant, YoubotKinematics())
-        self.network = EmulatorNetwork(self._transmit)
+        self.network = SendOnlyNetwork(self._transmit)
         self.drives = [
             DriveNode(
                 nid,
@@ -132,6 +132,19 @@ class Emulator:
         while not stop.is_set():
             self.poll(0.002)
 
+    def drive(self, node_id: int) -> DriveNode:
+        """The drive with this node ID."""
+        node = self.nodes[node_id]
+        if not isinstance(node, DriveNode):
+            raise KeyError(f"node {node_id} is not a drive")
+        return node
+
+    # ------------------------------------------------------------------ what faults do (FaultTarget)
+
+    def kill(self, node_id: int) -> None:
+        """The node goes silent, its heartbeat too."""
+        self.nodes[node_id].alive = False
+
     def revive(self, node_id: int) -> None:
         """A killed node comes back: it reboots."""
         node = self.nodes[node_id]
@@ -140,16 +153,37 @@ class Emulator:
         node.boot(self.now)
         self._routes()
 
-    def drive(self, node_id: int) -> DriveNode:
-        """The drive with this node ID."""
-        node = self.nodes[node_id]
-        if not isinstance(node, DriveNode):
-            raise KeyError(f"node {node_id} is not a drive")
-        return node
+    def dead_nodes(self) -> list[int]:
+        """The nodes that are silent."""
+        return [nid for nid, n in self.nodes.items() if not n.alive]
+
+    def emergency(self, node_id: int, code: int) -> None:
+        """A drive faults with this EMCY code (its error register bit by the code's class); the sensor reports it."""
+        if node_id == POSE_NODE_ID:
+            self.pose.emcy(code, register=0x81)
+        else:
+            self.drive(node_id).raise_fault(code, error_register_for(code), self.now)
+
+    def stick_encoder(self, node_id: int, stuck: bool) -> None:
+        """A drive's encoder stops counting (or counts again)."""
+        self.drive(node_id).set_stuck_encoder(stuck)
+
+    def pose_dropout(self, until: float) -> None:
+        """The pose sensor stops updating until then."""
+        self.pose.dropout_until = until
+
+    def pose_noise(self, extra_m: float, until: float) -> None:
+        """Extra pose noise until then."""
+        self.pose.spike_m = extra_m
+        self.pose.spike_until = until
 
     def set_link_scale(self, scale: float) -> None:
         """Model mismatch: the world's arm links change length (the controller is not told)."""
         self.plant.kinematics = YoubotKinematics(self.nominal.geometry.scaled(scale))
+
+    def set_payload(self, kg: float) -> None:
+        """A load in the gripper: the arm joints respond slower."""
+        self.plant.set_payload(kg)
 
     def inject(self, fault: Any) -> str:
         """Apply a SimFault now (tests and the Zenoh link call this)."""
@@ -331,13 +365,3 @@ class Emulator:
     def bus_load_pct(self) -> float:
         """Bus load over the last second."""
         return self.meter.load_pct(self.clock())
-
-    def true_chi(self) -> tuple[float, float, float]:
-        """The end effector where it really is."""
-        c = self.plant.chi()
-        return float(c[0]), float(c[1]), float(c[2])
-
-    @property
-    def physics_lag_s(self) -> float:
-        """How far physics lags the clock."""
-        return max(0.0, self.clock() - self._phys_t) if math.isfinite(self._phys_t) else 0.0

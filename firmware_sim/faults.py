@@ -2,7 +2,9 @@
 
 A fault arrives as a SimFault (over Zenoh ``…/sim/fault``, from a scenario file, or from a
 test in-process); it is applied at once, logged, reported to the event sink, and undone when
-its duration ends (or on ``clear``). A scenario file lists faults with their start times.
+its duration ends (or on ``clear``). A scenario file lists faults with their start times. The
+injector acts on the robot only through the few operations of ``FaultTarget``; frame loss and
+extra latency are its own state, which the bus side of the emulator reads.
 """
 
 from __future__ import annotations
@@ -12,20 +14,47 @@ import math
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import structlog
 
-from firmware_sim.drive_node import error_register_for
 from youbot_hil.protocol.canopen import EmcyCode
 from youbot_hil.protocol.messages import SimFault, SimFaultScenario
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, POSE_NODE_ID
 
-if TYPE_CHECKING:
-    from firmware_sim.emulator import Emulator
-
 log = structlog.get_logger("firmware_sim.faults")
 EventSink = Callable[[str, str, dict[str, Any]], None]
+
+
+class FaultTarget(Protocol):
+    """What a fault can do to the simulated robot."""
+
+    def kill(self, node_id: int) -> None:
+        """The node goes silent (its heartbeat too)."""
+
+    def revive(self, node_id: int) -> None:
+        """The node comes back: it boots."""
+
+    def dead_nodes(self) -> list[int]:
+        """The nodes that are silent."""
+
+    def emergency(self, node_id: int, code: int) -> None:
+        """The node reports an error (a drive faults with it)."""
+
+    def stick_encoder(self, node_id: int, stuck: bool) -> None:
+        """A drive's encoder stops counting (or counts again)."""
+
+    def pose_dropout(self, until: float) -> None:
+        """The pose sensor stops updating until then (0: now)."""
+
+    def pose_noise(self, extra_m: float, until: float) -> None:
+        """The pose sensor gets extra noise until then (0: now)."""
+
+    def set_link_scale(self, scale: float) -> None:
+        """The arm's links change length (the controller is not told)."""
+
+    def set_payload(self, kg: float) -> None:
+        """A load in the gripper."""
 
 
 class FaultError(ValueError):
@@ -41,8 +70,8 @@ def load_scenario(path: Path) -> SimFaultScenario:
 class FaultInjector:
     """Applies faults to an emulator and undoes them when they expire."""
 
-    def __init__(self, emulator: Emulator, on_event: EventSink) -> None:
-        self.emu = emulator
+    def __init__(self, target: FaultTarget, on_event: EventSink) -> None:
+        self.robot = target
         self.on_event = on_event
         self.frame_loss = 0.0
         self.frame_loss_node: int | None = None  # None: every node's frames
@@ -70,44 +99,39 @@ class FaultInjector:
 
     def apply(self, fault: SimFault, now: float) -> str:
         """Apply one fault now; returns a description. FaultError if it makes no sense."""
-        emu = self.emu
+        robot = self.robot
         kind = fault.fault
         undo: Callable[[], None] | None = None
         duration = fault.duration_s  # when undo runs and "fault_ended" is published
         all_nodes = (*DRIVE_NODE_IDS, POSE_NODE_ID)
         if kind == "kill_node":
-            node = emu.nodes[self._node(fault, all_nodes)]
-            node.alive = False
-            desc = f"node {node.id} killed (silent, heartbeat too)"
-            undo = lambda: emu.revive(node.id)  # noqa: E731
+            nid = self._node(fault, all_nodes)
+            robot.kill(nid)
+            desc = f"node {nid} killed (silent, heartbeat too)"
+            undo = lambda: robot.revive(nid)  # noqa: E731
         elif kind == "revive_node":
-            emu.revive(self._node(fault, all_nodes))
+            robot.revive(self._node(fault, all_nodes))
             desc = f"node {fault.node} revived (boots)"
         elif kind == "emcy":
             code = fault.code if fault.code is not None else EmcyCode.FOLLOWING_ERROR
             nid = self._node(fault, all_nodes)
-            if nid == POSE_NODE_ID:
-                emu.pose.emcy(code, register=0x81)
-            else:
-                # the error register bit follows the code's class (over-current sets the current bit);
-                # it was always 0x80 (manufacturer), whatever the code
-                emu.drive(nid).raise_fault(code, error_register_for(code), now)
+            robot.emergency(nid, code)
             desc = f"node {nid} EMCY 0x{code:04X}"
         elif kind == "stuck_encoder":
-            drive = emu.drive(self._node(fault, DRIVE_NODE_IDS))
-            drive.set_stuck_encoder(True)
-            desc = f"node {drive.id} encoder stuck"
-            undo = lambda: drive.set_stuck_encoder(False)  # noqa: E731
+            nid = self._node(fault, DRIVE_NODE_IDS)
+            robot.stick_encoder(nid, True)
+            desc = f"node {nid} encoder stuck"
+            undo = lambda: robot.stick_encoder(nid, False)  # noqa: E731
         elif kind == "pose_dropout":
             duration = fault.duration_s or self._value(fault)
-            emu.pose.dropout_until = now + duration
+            robot.pose_dropout(now + duration)
             desc = f"pose dropout for {duration:.3f} s"
             undo = lambda: None  # noqa: E731 - it ends by itself (a later dropout may extend it); publish the end
         elif kind == "pose_noise_spike":
             duration = fault.duration_s or 0.1
-            emu.pose.spike_m = self._value(fault)
-            emu.pose.spike_until = now + duration
-            desc = f"pose noise +{emu.pose.spike_m * 1e3:.2f} mm for {duration:.3f} s"
+            spike = self._value(fault)
+            robot.pose_noise(spike, now + duration)
+            desc = f"pose noise +{spike * 1e3:.2f} mm for {duration:.3f} s"
             undo = lambda: None  # noqa: E731 - it ends by itself, as a dropout does
         elif kind == "frame_loss":
             p = self._value(fault)
@@ -130,16 +154,16 @@ class FaultInjector:
             scale = self._value(fault)
             if not 0.5 <= scale <= 2.0:
                 raise FaultError("link_change value is a scale in [0.5, 2]")
-            emu.set_link_scale(scale)
+            robot.set_link_scale(scale)
             desc = f"arm links scaled by {scale}"
-            undo = lambda: emu.set_link_scale(1.0)  # noqa: E731
+            undo = lambda: robot.set_link_scale(1.0)  # noqa: E731
         elif kind == "payload":
             kg = self._value(fault)
             if not 0.0 <= kg <= 10.0:
                 raise FaultError("payload value is kg in [0, 10]")
-            emu.plant.set_payload(kg)
+            robot.set_payload(kg)
             desc = f"payload {kg} kg"
-            undo = lambda: emu.plant.set_payload(0.0)  # noqa: E731
+            undo = lambda: robot.set_payload(0.0)  # noqa: E731
         elif kind == "clear":
             self.clear(now)
             desc = "all faults cleared"
@@ -166,15 +190,15 @@ class FaultInjector:
             undo()
         self.frame_loss = 0.0
         self.extra_latency_s = 0.0
-        self.emu.pose.dropout_until = 0.0
-        self.emu.pose.spike_until = 0.0
-        for d in self.emu.drives:
-            d.set_stuck_encoder(False)
-        for nid, node in self.emu.nodes.items():
-            if not node.alive:
-                self.emu.revive(nid)
-        self.emu.set_link_scale(1.0)
-        self.emu.plant.set_payload(0.0)
+        robot = self.robot
+        robot.pose_dropout(0.0)
+        robot.pose_noise(0.0, 0.0)
+        for nid in DRIVE_NODE_IDS:
+            robot.stick_encoder(nid, False)
+        for nid in robot.dead_nodes():
+            robot.revive(nid)
+        robot.set_link_scale(1.0)
+        robot.set_payload(0.0)
 
     def next_due(self) -> float:
         """When tick has something to do next (inf if nothing is scheduled)."""

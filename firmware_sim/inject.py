@@ -12,10 +12,10 @@ from typing import Any
 
 import zenoh
 
+from youbot_hil.infra.events import wait_for_event
 from youbot_hil.infra.zenoh_session import json_encoding, open_session, tool_config
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import SimFault
-from youbot_hil.tools.client import wait_for_event
 
 
 class InjectError(RuntimeError):

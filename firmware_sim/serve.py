@@ -13,7 +13,7 @@ import structlog
 from firmware_sim.config import EmulatorConfig
 from firmware_sim.emulator import Emulator
 from firmware_sim.faults import FaultError, load_scenario
-from firmware_sim.zenoh_link import SimLink
+from firmware_sim.link import SimLink
 from youbot_hil.infra.zenoh_session import SessionError, open_session
 from youbot_hil.protocol.keys import Keys
 
@@ -22,7 +22,7 @@ log = structlog.get_logger("firmware_sim.serve")
 
 def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
     """Serve cfg.can.bus until SIGTERM/SIGINT; exit code."""
-    from firmware_sim.bus import serve_bus
+    from firmware_sim.bus.attach import serve_bus
 
     try:
         bus, close_bus, hub = serve_bus(cfg.can.bus, cfg.handshake_quiet_s)

@@ -36,7 +36,7 @@ import can
 import canopen
 from canopen.profiles.p402 import BaseNode402, State402
 
-from firmware_sim.bus import serve_bus
+from firmware_sim.bus.attach import serve_bus
 from firmware_sim.config import EmulatorConfig, load_emulator_config
 from firmware_sim.emulator import Emulator
 from youbot_hil.infra.canbus import open_bus

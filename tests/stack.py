@@ -10,6 +10,7 @@ its pid at the end. Supervision limits are sized for VMs that stall for tens of 
 from __future__ import annotations
 
 import json
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,13 +20,12 @@ from typing import Any
 import zenoh
 
 from youbot_hil.bench.bus_observer import BusObserver, Frame
+from youbot_hil.evaluation.topology import Proc, Topology, wait_until
 from youbot_hil.protocol.keys import Keys
-from youbot_hil.topology import BIN as _BIN
-from youbot_hil.topology import Proc, Topology, wait_until
 
 __all__ = ["BIN", "Frame", "Proc", "Stack", "wait_until"]
 
-BIN = _BIN
+BIN = Path(sys.executable).parent  #: the venv's scripts, as a user runs them
 
 
 #: supervision limits for VMs that stall for tens of ms (>= 300 ms), real-time off (2 shared cores)
@@ -51,7 +51,7 @@ class Stack:
     login: tuple[str, Path] | None = None  # the test session's user and password file at the router
 
     def __post_init__(self) -> None:
-        from youbot_hil.topology import merge
+        from youbot_hil.evaluation.topology import merge
 
         self.topo = Topology(
             self.tmp,

@@ -16,7 +16,9 @@ from pathlib import Path
 import pytest
 
 from tests.stack import BIN, Stack, wait_until
-from youbot_hil.topology import REPO, free_port
+from youbot_hil.evaluation.topology import free_port
+
+REPO = Path(__file__).resolve().parent.parent
 
 pytestmark = pytest.mark.slow
 USERS = {"operator": "op-secret", "viewer": "view-secret", "daemon": "daemon-secret", "recorder": "rec-secret"}

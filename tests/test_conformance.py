@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from firmware_sim.config import load_emulator_config
-from firmware_sim.plant import PlantParams
+from firmware_sim.world.plant import PlantParams
 from tests.emulator_fixtures import (
     ALL_NODE_IDS,
     CSV,
@@ -37,9 +37,9 @@ from tests.emulator_fixtures import (
     tpdo1,
     tpdo2,
 )
+from youbot_hil.evaluation.topology import vcan_available
 from youbot_hil.protocol.messages import SimFault
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
-from youbot_hil.topology import vcan_available
 
 MASTER_HB_COB = 0x700 + 0x7F
 SW_FAULT = 1 << 3

@@ -1,7 +1,7 @@
 """The emulator served through the socketcand hub: every participant sees one bus, in one order.
 
 The emulator serves ``socketcand://127.0.0.1:0`` (a free port) as ``firmware-sim`` does
-(``firmware_sim.bus.serve_bus``); two python-can ``socketcand`` clients talk to it over loopback TCP,
+(``firmware_sim.bus.attach.serve_bus``); two python-can ``socketcand`` clients talk to it over loopback TCP,
 one as the cyclic master (NMT, SYNC, RPDOs), one as a configuration tool (SDO, its heartbeat). The
 hub's own tests (tests/test_hub.py) cover the hub alone; this is the emulator on it. The reference order
 is the hub's observer (the order frames went on the bus); each participant must have received exactly
@@ -18,7 +18,7 @@ from collections.abc import Iterator
 
 import can
 
-from firmware_sim.bus import serve_bus
+from firmware_sim.bus.attach import serve_bus
 from firmware_sim.config import load_emulator_config
 from firmware_sim.emulator import Emulator
 from tests.emulator_fixtures import ALL_NODE_IDS, LIVENESS_S, TPDOS_PER_SYNC, EmulatorThread

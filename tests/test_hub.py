@@ -18,7 +18,8 @@ from collections.abc import Callable, Iterator
 import can
 import pytest
 
-from firmware_sim.hub import HubBus, SocketcandHub
+from firmware_sim.bus.hub import SocketcandHub
+from firmware_sim.bus.hub_bus import HubBus
 
 pytestmark = pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")
 

@@ -126,7 +126,7 @@ def test_loop_stats_percentiles_over_the_window() -> None:
 def test_master_walks_every_drive_state_to_its_target_on_the_emulated_state_machine() -> None:
     """The master's controlword rule against the emulator's CiA 402 machine: from any state
     (but Fault, which needs a reset) it reaches Switched On and Operation Enabled."""
-    from firmware_sim.cia402 import PowerDriveSystem
+    from firmware_sim.nodes.power_drive import PowerDriveSystem
     from youbot_hil.hardware.drive_states import controlword_towards
     from youbot_hil.protocol.cia402 import State
 

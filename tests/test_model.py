@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from firmware_sim.model import PAPER_HOME, YoubotKinematics
-from firmware_sim.plant import Plant, PlantParams
+from firmware_sim.world.kinematics import PAPER_HOME, YoubotKinematics
+from firmware_sim.world.plant import Plant, PlantParams
 from youbot_hil.hardware.odometry import Odometry
 from youbot_hil.protocol.joint_space import JointSpace
 from youbot_hil.protocol.mecanum import twist_to_wheels_matrix, wheels_to_twist_matrix

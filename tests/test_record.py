@@ -25,20 +25,22 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from firmware_sim.hub import HubBus, SocketcandHub
+from firmware_sim.bus.hub import SocketcandHub
+from firmware_sim.bus.hub_bus import HubBus
+from tests.stack import BIN
 from youbot_hil.bench import record as bench_record
 from youbot_hil.cli.main import main as cli_main
 from youbot_hil.evaluation.analysis import jacobian_rel_error
+from youbot_hil.evaluation.history import recorded_run
+from youbot_hil.evaluation.topology import free_port, wait_until
 from youbot_hil.infra.zenoh_session import ZenohConfig, json_encoding, open_session
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import EstimatorTelemetry, StateTelemetry
-from youbot_hil.record.history import recorded_run
 from youbot_hil.record.inspect import inspect
 from youbot_hil.record.reader import Recording
 from youbot_hil.record.recorder import connect_config, status_key
 from youbot_hil.record.replay import replay
 from youbot_hil.record.schemas import CAN_TOPIC, INVALID_TOPIC, LOG_TOPIC, CanFrame, InvalidPayload
-from youbot_hil.topology import BIN, free_port, wait_until
 
 logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
 

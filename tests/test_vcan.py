@@ -24,11 +24,11 @@ from typing import Any
 import pytest
 
 from tests.stack import BIN, Stack, wait_until
+from youbot_hil.evaluation.topology import vcan_available
 from youbot_hil.protocol.cia402 import CMD_QUICK_STOP
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS
 from youbot_hil.record.reader import Recording
 from youbot_hil.record.schemas import CAN_TOPIC
-from youbot_hil.topology import vcan_available
 
 pytestmark = [pytest.mark.vcan, pytest.mark.slow]
 IN_VM = os.environ.get("YOUBOT_HIL_VM") == "1"

@@ -12,8 +12,8 @@ import math
 from dataclasses import dataclass, field
 
 from firmware_sim.evaluation.sim_hardware import SimulatedYoubot
-from firmware_sim.model import PAPER_HOME, Array, YoubotKinematics
-from firmware_sim.plant import Plant, PlantParams
+from firmware_sim.world.kinematics import PAPER_HOME, Array, YoubotKinematics
+from firmware_sim.world.plant import Plant, PlantParams
 from youbot_hil.control.controller import ControllerParams
 from youbot_hil.control.trajectory import Circle
 from youbot_hil.evaluation import offline

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from firmware_sim.model import Array, YoubotKinematics
-from firmware_sim.plant import Plant
+from firmware_sim.world.kinematics import Array, YoubotKinematics
+from firmware_sim.world.plant import Plant
 from youbot_hil.evaluation.offline import SimClock
 from youbot_hil.hardware.interface import BringUp, DriveCommand, Feedback
 from youbot_hil.protocol.canopen import NmtState

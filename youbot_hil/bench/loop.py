@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 
 from youbot_hil.bench.floor import Beside
+from youbot_hil.evaluation.topology import Topology, wait_until
 from youbot_hil.infra import procfs
 from youbot_hil.tools.client import ToolClient
-from youbot_hil.topology import Topology, wait_until
 
 
 def _percentiles(x: np.ndarray) -> dict[str, float]:

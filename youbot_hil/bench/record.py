@@ -27,6 +27,7 @@ import can
 import zenoh
 from mcap.reader import make_reader
 
+from youbot_hil.evaluation.topology import YOUBOT_HIL, Topology, free_port, wait_until
 from youbot_hil.infra import procfs
 from youbot_hil.infra.canbus import open_bus
 from youbot_hil.infra.clock import sleep_until
@@ -34,7 +35,6 @@ from youbot_hil.infra.zenoh_session import ZenohConfig, json_encoding, open_sess
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import EstimatorTelemetry, StateTelemetry, TimingTelemetry
 from youbot_hil.record.recorder import status_key
-from youbot_hil.topology import BIN, Topology, free_port, wait_until
 
 ROBOT: Final = "bench"
 ESTIMATOR_EVERY: Final = 10  #: the shipped config's decimations (configs/youbot.toml [telemetry])
@@ -206,7 +206,7 @@ def run(
         gen = Generator(topo.bus, endpoint)
         mcap_path = tmp / "bench.mcap"
         where = ["--robot", ROBOT, "--connect", endpoint, "--can", topo.bus]
-        rec = topo.spawn("record", [str(BIN / "youbot-hil"), "record", *where, "-o", str(mcap_path), "--overwrite"])
+        rec = topo.spawn("record", [*YOUBOT_HIL, "record", *where, "-o", str(mcap_path), "--overwrite"])
         wait_until(lambda: gen is not None and gen.events.try_recv() is not None, 30.0, "the recorder")
         time.sleep(0.5)
         start = procfs.sample(rec.pid)

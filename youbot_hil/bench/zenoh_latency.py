@@ -21,8 +21,8 @@ import numpy as np
 import zenoh
 
 from youbot_hil.bench.bus_observer import BusObserver
+from youbot_hil.evaluation.topology import Topology, wait_until
 from youbot_hil.tools.client import ToolClient
-from youbot_hil.topology import Topology, wait_until
 
 
 def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Path | None = None) -> dict[str, Any]:

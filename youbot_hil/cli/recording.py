@@ -90,8 +90,8 @@ def _inspect(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from youbot_hil.fig4 import plot_fig4
-    from youbot_hil.record.history import recorded_run
+    from youbot_hil.evaluation.fig4 import plot_fig4
+    from youbot_hil.evaluation.history import recorded_run
     from youbot_hil.record.reader import RecordingFormatError
 
     try:

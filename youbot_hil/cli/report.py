@@ -1,12 +1,23 @@
-"""Human-readable tables of results (rich), for the terminal side of every command."""
+"""Human-readable tables of results, for the terminal side of every command.
+
+With the ``tools`` extra installed they are rich tables; without it (a robot PC that only runs the
+daemon), plain aligned text, so every command still answers.
+"""
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from rich.console import Console
-from rich.table import Table
+HAVE_RICH = importlib.util.find_spec("rich") is not None
+
+
+def need(module: str, what: str) -> str | None:
+    """None if module can be imported, else the one line that says how to get it."""
+    if importlib.util.find_spec(module) is not None:
+        return None
+    return f"{what} needs {module}: pip install 'youbot-hil[tools]'"
 
 
 def _fmt(v: Any) -> str:
@@ -14,27 +25,46 @@ def _fmt(v: Any) -> str:
         return f"{v:.4g}"
     if isinstance(v, (list, tuple)):
         return ", ".join(_fmt(x) for x in v)
+    if isinstance(v, Mapping):
+        return ", ".join(f"{a}={_fmt(b)}" for a, b in v.items())
     return str(v)
 
 
-def print_table(title: str, data: Mapping[str, Any], console: Console | None = None) -> None:
+def print_table(title: str, data: Mapping[str, Any]) -> None:
     """Two columns: field and value."""
+    if not HAVE_RICH:
+        print(title)
+        width = max((len(k) for k in data), default=0)
+        for k, v in data.items():
+            print(f"  {k:<{width}}  {_fmt(v)}")
+        return
+    from rich.console import Console
+    from rich.table import Table
+
     t = Table(title=title, show_header=False)
-    t.add_column("field", style="bold")
-    t.add_column("value")
+    t.add_column("field", style="bold", no_wrap=True)
+    t.add_column("value", overflow="fold")
     for k, v in data.items():
-        text = ", ".join(f"{a}={_fmt(b)}" for a, b in v.items()) if isinstance(v, Mapping) else _fmt(v)
-        t.add_row(k, text)
-    (console or Console()).print(t)
+        t.add_row(k, _fmt(v))
+    Console().print(t)
 
 
-def print_rows(
-    title: str, rows: Sequence[Mapping[str, Any]], columns: Sequence[str], console: Console | None = None
-) -> None:
-    """One row per result, the given columns."""
+def print_rows(title: str, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> None:
+    """One row per result, the given columns; a cell never truncates (it wraps)."""
+    if not HAVE_RICH:
+        print(title)
+        cells = [[_fmt(r.get(c, "")) for c in columns] for r in rows]
+        widths = [max([len(c)] + [len(row[i]) for row in cells]) for i, c in enumerate(columns)]
+        print("  " + "  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True)))
+        for row in cells:
+            print("  " + "  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
     t = Table(title=title)
     for c in columns:
-        t.add_column(c)
+        t.add_column(c, overflow="fold")
     for r in rows:
         t.add_row(*[_fmt(r.get(c, "")) for c in columns])
-    (console or Console()).print(t)
+    Console().print(t)

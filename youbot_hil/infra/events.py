@@ -9,6 +9,7 @@ and express: a consumer may decide something on them, so they never wait behind 
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from typing import Any
@@ -72,3 +73,19 @@ class EventLog:
         getattr(self._log, _LEVEL.get(kind, "info"))(message, event_kind=kind, reason=reason, detail=detail or None)
         self._sink(ev.model_dump_json().encode())
         return ev
+
+
+def wait_for_event(
+    events: zenoh.Subscriber[Any], match: Callable[[dict[str, Any]], bool], timeout_s: float
+) -> dict[str, Any] | None:
+    """The first event (JSON) from the events subscriber that matches, or None after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        sample = events.try_recv()
+        if sample is None:
+            time.sleep(0.005)
+            continue
+        ev: dict[str, Any] = json.loads(sample.payload.to_bytes())
+        if match(ev):
+            return ev
+    return None

@@ -2,7 +2,7 @@
 
 Only what a driver needs to talk to the drives in SI units: gear ratios, encoder resolution,
 wheel geometry, speed limits, node IDs. The kinematic model of the arm is deliberately absent:
-the controller is model-free, and the model lives in the emulator (firmware_sim.model).
+the controller is model-free, and the model lives in the emulator (firmware_sim.world.kinematics).
 """
 
 from __future__ import annotations

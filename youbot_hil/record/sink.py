@@ -38,11 +38,6 @@ class RecordingError(Exception):
         reason = "disk full" if full else (err.strerror or str(err))
         super().__init__(f"{path}: {reason}" + (f" ({err.strerror})" if full and err.strerror else ""))
 
-    @property
-    def disk_full(self) -> bool:
-        """The file system ran out of space (or quota)."""
-        return self.errno in (errno.ENOSPC, errno.EDQUOT)
-
 
 @dataclass(frozen=True)
 class ChannelDef:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import random
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -19,26 +19,11 @@ from typing import Any
 
 import zenoh
 
+from youbot_hil.infra.events import wait_for_event
 from youbot_hil.infra.zenoh_session import json_encoding, open_session, tool_config
 from youbot_hil.protocol.keys import ALIVE_ALL, Keys, robot_of
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
-
-
-def wait_for_event(
-    events: zenoh.Subscriber[Any], match: Callable[[dict[str, Any]], bool], timeout_s: float
-) -> dict[str, Any] | None:
-    """The first event (JSON) from the events subscriber that matches, or None after timeout_s."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        sample = events.try_recv()
-        if sample is None:
-            time.sleep(0.005)
-            continue
-        ev: dict[str, Any] = json.loads(sample.payload.to_bytes())
-        if match(ev):
-            return ev
-    return None
 
 
 class ToolError(RuntimeError):

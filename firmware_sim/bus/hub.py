@@ -14,8 +14,6 @@ from __future__ import annotations
 import binascii
 import contextlib
 import dataclasses
-import itertools
-import queue
 import selectors
 import socket
 import threading
@@ -27,32 +25,28 @@ from typing import Final, Self
 import can
 import structlog
 
-__all__ = ["HubBus", "HubStats", "SocketcandHub"]
+from firmware_sim.bus.hub_bus import HubBus
+from firmware_sim.bus.socketcand import (
+    ECHO,
+    EXT_ID_MAX,
+    FRAME_EXT,
+    FRAME_STD,
+    HI,
+    MAX_DATA,
+    MAX_MESSAGE,
+    OK,
+    STD_ID_MAX,
+    parse_send,
+)
+
+__all__ = ["HubStats", "SocketcandHub"]
 
 _log = structlog.get_logger(__name__)
 
-_STD_ID_MAX: Final = 0x7FF
-_EXT_ID_MAX: Final = 0x1FFFFFFF
-_MAX_DATA: Final = 8
-#: Longest ``< ... >`` message accepted from a client; the longest valid one is about 45 bytes.
-_MAX_MESSAGE: Final = 512
 _RECV_SIZE: Final = 65536
 #: Malformed messages logged in full per client before the log is thinned to every 1000th.
 _LOG_MALFORMED_FIRST: Final = 10
 _EXCERPT: Final = 60
-
-_HEX_DIGITS: Final = b"0123456789abcdefABCDEF"
-#: Every 1- or 2-digit hex token, in any letter case, to its value: parses and validates in one lookup.
-_BYTE_TOKENS: Final[dict[bytes, int]] = {
-    token: int(token, 16)
-    for token in (bytes(chars) for n in (1, 2) for chars in itertools.product(_HEX_DIGITS, repeat=n))
-}
-
-_FRAME_STD: Final = b"< frame %03X %d.%06d %s >"
-_FRAME_EXT: Final = b"< frame %08X %d.%06d %s >"
-_HI: Final = b"< hi >"
-_OK: Final = b"< ok >"
-_ECHO: Final = b"< echo >"
 
 # Client protocol states, as in socketcand: greeted, bus opened (BCM mode), raw mode (on the bus).
 _NO_BUS: Final = 0
@@ -205,7 +199,7 @@ class SocketcandHub:
         with self._lock:
             local_buses, self._locals = self._locals, ()
         for bus in local_buses:
-            bus._detached_by_hub()
+            bus.detached_by_hub()
         if self._wake_w is not None:
             self._wake_w.close()
         _log.info("hub stopped", port=self.port, **dataclasses.asdict(self.stats()))
@@ -229,7 +223,9 @@ class SocketcandHub:
         """A new in-process participant; ``shutdown()`` it to detach."""
         if self._stopped:
             raise RuntimeError("hub is stopped")
-        bus = HubBus(self, name)
+        bus = HubBus(
+            self._send_local, self._detach, f"socketcand hub {self.host}:{self.port} participant {name!r}", name
+        )
         with self._lock:
             self._locals = (*self._locals, bus)
         return bus
@@ -267,7 +263,7 @@ class SocketcandHub:
         receivers = self._receivers
         if receivers:
             sec, rem = divmod(ns, 1_000_000_000)
-            line = (_FRAME_EXT if is_ext else _FRAME_STD) % (
+            line = (FRAME_EXT if is_ext else FRAME_STD) % (
                 arb_id,
                 sec,
                 rem // 1000,
@@ -285,7 +281,7 @@ class SocketcandHub:
             msg = can.Message(timestamp=ns / 1e9, arbitration_id=arb_id, is_extended_id=is_ext, data=data, is_rx=True)
             for bus in self._locals:
                 if bus is not source:
-                    bus._queue.put(msg)
+                    bus.deliver(msg)
             for observer in self._observers:
                 try:
                     observer(msg)
@@ -298,11 +294,11 @@ class SocketcandHub:
             raise can.CanOperationError("socketcand hub carries only classic CAN data frames")
         arb_id: int = msg.arbitration_id
         is_ext: bool = msg.is_extended_id
-        if not 0 <= arb_id <= (_EXT_ID_MAX if is_ext else _STD_ID_MAX):
+        if not 0 <= arb_id <= (EXT_ID_MAX if is_ext else STD_ID_MAX):
             raise can.CanOperationError(f"CAN id {arb_id:#x} out of range")
         data = bytes(msg.data)
-        if len(data) > _MAX_DATA:
-            raise can.CanOperationError(f"{len(data)} data bytes, at most {_MAX_DATA}")
+        if len(data) > MAX_DATA:
+            raise can.CanOperationError(f"{len(data)} data bytes, at most {MAX_DATA}")
         with self._lock:
             if bus not in self._locals:
                 raise can.CanOperationError(f"hub participant {bus.channel_info!r} is detached")
@@ -385,7 +381,7 @@ class SocketcandHub:
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             client = _Client(sock, f"{addr[0]}:{addr[1]}")
-            client.ctrl += _HI
+            client.ctrl += HI
             selector.register(sock, _READ, client)
             with self._lock:
                 self._clients.append(client)
@@ -436,14 +432,14 @@ class SocketcandHub:
                 pos = reopen
                 continue
             if end < 0:
-                if n - start > _MAX_MESSAGE:
+                if n - start > MAX_MESSAGE:
                     self._reject(client, "message too long", buf[start:])
                     client.bad_run = True  # its tail, up to the next '<', is not counted again
                     pos = n
                 else:
                     pos = start
                 break
-            if end - start > _MAX_MESSAGE:
+            if end - start > MAX_MESSAGE:
                 self._reject(client, "message too long", buf[start : end + 1])
             else:
                 self._command(client, buf[start + 1 : end])
@@ -460,7 +456,7 @@ class SocketcandHub:
             if client.state == _NO_BUS:
                 self._reject(client, "send before open", body)
                 return
-            frame = _parse_send(tokens)
+            frame = parse_send(tokens)
             if isinstance(frame, str):
                 self._reject(client, frame, body)
                 return
@@ -469,16 +465,16 @@ class SocketcandHub:
         elif command == b"echo" and len(tokens) == 1:
             if client.state == _RAW:
                 with self._lock:
-                    client.outbuf += _ECHO  # in bus order, after the frames queued before it
+                    client.outbuf += ECHO  # in bus order, after the frames queued before it
             else:
-                client.ctrl += _ECHO
+                client.ctrl += ECHO
         elif command == b"open" and len(tokens) == 2 and client.state == _NO_BUS:
             client.state = _BCM
-            client.ctrl += _OK
+            client.ctrl += OK
             _log.info("hub client opened bus", peer=client.peer, channel=tokens[1].decode("ascii", "replace"))
         elif command == b"rawmode" and len(tokens) == 1 and client.state == _BCM:
             client.state = _RAW
-            client.ctrl += _OK
+            client.ctrl += OK
             if self._quiet_s > 0:
                 client.quiet_until = time.monotonic() + self._quiet_s
             with self._lock:
@@ -545,75 +541,3 @@ class SocketcandHub:
             _log.warning("hub dropped client", peer=client.peer, reason=reason, backlog_bytes=backlog)
         else:
             _log.info("hub client disconnected", peer=client.peer, reason=reason)
-
-
-def _parse_send(tokens: list[bytes]) -> tuple[int, bool, bytes] | str:
-    """``send ID LEN B0 B1 ...`` to (id, extended, data), or the reason it is malformed.
-
-    A 3-digit ID is standard and any other length extended, as python-can's client reads frames (real
-    socketcand takes only 8 digits as extended); LEN and the bytes are hex, 1 or 2 digits each.
-    """
-    if len(tokens) < 3:
-        return "send: too few fields"
-    id_token = tokens[1]
-    if len(id_token) > 8 or id_token.translate(None, _HEX_DIGITS):
-        return "send: bad id"
-    arb_id = int(id_token, 16)
-    is_ext = len(id_token) != 3
-    if arb_id > (_EXT_ID_MAX if is_ext else _STD_ID_MAX):
-        return "send: id out of range"
-    length = _BYTE_TOKENS.get(tokens[2])
-    if length is None or length > _MAX_DATA:
-        return "send: bad length"
-    if len(tokens) != 3 + length:
-        return "send: length does not match the data bytes"
-    try:
-        data = bytes(map(_BYTE_TOKENS.__getitem__, tokens[3:]))
-    except KeyError:
-        return "send: bad data byte"
-    return arb_id, is_ext, data
-
-
-class HubBus(can.BusABC):
-    """An in-process participant of a :class:`SocketcandHub`; make it with :meth:`SocketcandHub.attach`.
-
-    Thread-safe. It receives every frame that the other participants send, never its own.
-    Received messages are shared with the other local participants and observers: treat them as read-only.
-    Its receive queue is unbounded: a participant must keep reading.
-    """
-
-    def __init__(self, hub: SocketcandHub, name: str) -> None:
-        self._hub = hub
-        # queue.Queue, not SimpleQueue: in CPython 3.11 SimpleQueue.get(timeout=...) can block for
-        # ever when a signal lands near the end of its timeout, and firmware-sim stops on SIGTERM
-        self._queue: queue.Queue[can.Message | None] = queue.Queue()
-        self.channel_info = f"socketcand hub {hub.host}:{hub.port} participant {name!r}"
-        super().__init__(channel=name)
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Put ``msg`` on the bus (``timeout`` is ignored: sending never blocks on a slow reader)."""
-        if self._is_shutdown:
-            raise can.CanOperationError(f"{self.channel_info} is shut down")
-        self._hub._send_local(self, msg)
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if self._is_shutdown:
-            raise can.CanOperationError(f"{self.channel_info} is shut down")
-        try:
-            msg = self._queue.get(timeout=timeout)
-        except queue.Empty:
-            return None, False
-        if msg is None:  # detached: keep the marker for later calls
-            self._queue.put(None)
-            raise can.CanOperationError(f"{self.channel_info} is detached from the hub")
-        return msg, False
-
-    def _detached_by_hub(self) -> None:
-        self._queue.put(None)
-
-    def shutdown(self) -> None:
-        if self._is_shutdown:
-            return
-        super().shutdown()
-        self._hub._detach(self)
-        self._queue.put(None)

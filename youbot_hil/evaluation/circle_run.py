@@ -1,6 +1,6 @@
 """One run of the paper's circle over the bus: the demo's run, and the accuracy benchmark's.
 
-Starts emulator, daemon and recorder (youbot_hil.topology), activates, sends the circle,
+Starts emulator, daemon and recorder (youbot_hil.evaluation.topology), activates, sends the circle,
 optionally injects emulator faults during it, and measures the last lap from the recording
 (so the Jacobian error against the emulator's ground truth comes with it) together with the
 loop's timing from the daemon's telemetry and status.
@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from youbot_hil.evaluation.analysis import last_lap, tracking_metrics
-from youbot_hil.record.history import recorded_run
+from youbot_hil.evaluation.history import recorded_run
+from youbot_hil.evaluation.topology import Topology, wait_until
 from youbot_hil.record.reader import Recording
 from youbot_hil.tools.client import ToolClient, ToolError
-from youbot_hil.topology import Topology, wait_until
 
 Progress = Callable[[str, float], None]  # (what, seconds along the circle)
 

@@ -4,7 +4,7 @@ Three processes, all on loopback:
 
 * the emulator, as ``firmware-sim`` serves the bus (the socketcand hub on 127.0.0.1 at a free port, or
   a SocketCAN interface such as vcan0 where the kernel has CAN), without Zenoh; it reports its own
-  bus-load meter (``firmware_sim.bustime.BusLoadMeter``) at the marks the driver sets (over its stdin);
+  bus-load meter (``firmware_sim.bus.load.BusLoadMeter``) at the marks the driver sets (over its stdin);
 * the driver (this process): SDO mode 9 to every drive, NMT start, then per cycle a SYNC and the nine
   drives' RPDOs on absolute deadlines, counting the TPDO replies that arrive before the next SYNC;
 * the floor: a process that only sleeps to the same deadlines, for the machine's own scheduling noise
@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from firmware_sim.bustime import frame_bits
+from youbot_hil.protocol.bus_time import frame_bits
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 DRIVES = tuple(range(1, 10))
@@ -121,7 +121,7 @@ def _child_emulator(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(prog="firmware-sim bench (emulator)")
     p.add_argument("--can", required=True)
     a = p.parse_args(argv)
-    from firmware_sim.bus import serve_bus
+    from firmware_sim.bus.attach import serve_bus
     from firmware_sim.config import load_emulator_config
     from firmware_sim.emulator import Emulator
     from youbot_hil.infra import logs
@@ -382,7 +382,7 @@ def run_once(rate_hz: float, seconds: float, warmup_s: float, can_spec: str) -> 
     logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)  # "incomplete message": TCP splits
     cfg = load_emulator_config(None)
     worst_bits, min_bits = expected_cycle_bits(Path(cfg.drive_eds), Path(cfg.pose_eds))
-    child = [sys.executable, "-m", "firmware_sim.bench"]
+    child = [sys.executable, "-m", "firmware_sim.evaluation.bench"]
     emu = subprocess.Popen(
         [*child, "_emulator", "--can", can_spec], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
     )

@@ -105,11 +105,6 @@ class PowerDriveSystem:
             self.state = State.FAULT_REACTION_ACTIVE
 
     @property
-    def motion_allowed(self) -> bool:
-        """The velocity loop follows the target (Operation Enabled)."""
-        return self.state is State.OPERATION_ENABLED
-
-    @property
     def ramping_down(self) -> bool:
         """The drive decelerates on its quick-stop ramp."""
         return self.state in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE)

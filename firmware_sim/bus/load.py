@@ -1,22 +1,16 @@
-"""Bus time of classical CAN frames, and the bus load they add up to.
+"""The bus load the emulator reports: the bits of every frame over a sliding window.
 
 vcan and the socketcand hub have no bit timing, so the emulator models it: every frame on the
-bus is counted with its worst-case length (ARCHITECTURE.md: 47 + 8n bits plus up to
-(34 + 8n - 1) / 4 stuff bits for an 11-bit ID; 67 + 8n and (54 + 8n - 1) / 4 for 29 bits),
-and the load is the share of a sliding window those bits occupy at the configured bitrate.
+bus is counted with its worst-case length (youbot_hil.protocol.bus_time, the formula the master's
+bus budget uses too), and the load is the share of a sliding window those bits occupy at the
+configured bitrate.
 """
 
 from __future__ import annotations
 
 from collections import deque
 
-
-def frame_bits(dlc: int, extended: bool = False) -> int:
-    """Worst-case bits of one classical data frame with dlc data bytes (incl. interframe space)."""
-    n = 8 * min(max(dlc, 0), 8)
-    if extended:
-        return 67 + n + (54 + n - 1) // 4
-    return 47 + n + (34 + n - 1) // 4
+from youbot_hil.protocol.bus_time import frame_bits
 
 
 class BusLoadMeter:

@@ -15,16 +15,16 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from youbot_hil.bench.circle_run import CircleRun, run
-from youbot_hil.topology import vcan_available
+from youbot_hil.evaluation.circle_run import CircleRun, run
+from youbot_hil.evaluation.topology import vcan_available
 
 
 def demo(out_root: Path, duration: float = 40.0, laps: float = 2.0, progress: bool = True) -> dict[str, Any]:
     """Run the demo; the summary (also written to runs/<time>/summary.json)."""
     from rich.progress import Progress
 
-    from youbot_hil.fig4 import plot_fig4
-    from youbot_hil.record.history import history_from_mcap
+    from youbot_hil.evaluation.fig4 import plot_fig4
+    from youbot_hil.evaluation.history import history_from_mcap
 
     run_dir = out_root / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     spec = CircleRun(run_dir, laps=laps, duration=duration, bus="socketcan:vcan0" if vcan_available() else None)

@@ -22,8 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-BIN = Path(sys.executable).parent
-REPO = Path(__file__).resolve().parent.parent
+#: the commands, as this interpreter runs them: wherever pip put the scripts (a venv, --user, a
+#: system prefix), ``python -m`` finds the same installation
+YOUBOT_HIL = [sys.executable, "-m", "youbot_hil.cli.main"]
+FIRMWARE_SIM = [sys.executable, "-m", "firmware_sim.cli"]
 
 
 def free_port() -> int:
@@ -138,6 +140,7 @@ class Topology:
     password_file: Path | None = None
 
     def __post_init__(self) -> None:
+        self.workdir = self.workdir.resolve()
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.bus = self.bus or f"socketcand://127.0.0.1:{free_port()}"
         self.z_daemon = f"tcp/127.0.0.1:{free_port()}"
@@ -197,7 +200,7 @@ class Topology:
                 argv,
                 stdout=fh,
                 stderr=subprocess.STDOUT,
-                cwd=REPO,
+                cwd=None,  # the caller's folder: every path handed to a process is absolute
                 env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
             )
         proc = Proc(name, popen, log)
@@ -206,7 +209,7 @@ class Topology:
 
     def start_sim(self, timeout: float = 30.0) -> Proc:
         """Start the emulator; with the hub, wait until it accepts connections."""
-        self.sim = self.spawn("sim", [str(BIN / "firmware-sim"), "--config", str(self.sim_config())])
+        self.sim = self.spawn("sim", [*FIRMWARE_SIM, "--config", str(self.sim_config())])
         assert self.bus is not None
         if self.bus.startswith("socketcand://"):
             host, port = self.bus.removeprefix("socketcand://").rsplit(":", 1)
@@ -227,9 +230,7 @@ class Topology:
 
     def start_daemon(self, env: dict[str, str] | None = None, timeout: float = 30.0) -> Proc:
         """Start the controller daemon; wait until its Zenoh session is up."""
-        self.daemon = daemon = self.spawn(
-            "daemon", [str(BIN / "youbot-hil"), "run", "--config", str(self.daemon_config())], env
-        )
+        self.daemon = daemon = self.spawn("daemon", [*YOUBOT_HIL, "run", "--config", str(self.daemon_config())], env)
         host, port = self.z_daemon.removeprefix("tcp/").rsplit(":", 1)
 
         def up() -> bool:
@@ -252,7 +253,7 @@ class Topology:
         self.recorder = self.spawn(
             "record",
             [
-                str(BIN / "youbot-hil"),
+                *YOUBOT_HIL,
                 "record",
                 "--robot",
                 self.robot,

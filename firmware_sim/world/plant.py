@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from firmware_sim.model import Array, YoubotKinematics
+from firmware_sim.world.kinematics import Array, YoubotKinematics
 from youbot_hil.protocol.mecanum import wheels_to_twist_matrix
 from youbot_hil.protocol.youbot import ARM_SPEED_LIMIT
 

@@ -9,7 +9,7 @@ from collections.abc import Callable
 
 import can
 
-from firmware_sim.hub import SocketcandHub
+from firmware_sim.bus.hub import SocketcandHub
 from youbot_hil.infra.canbus import open_bus, parse_bus_spec
 
 

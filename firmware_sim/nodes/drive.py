@@ -16,10 +16,10 @@ from pathlib import Path
 
 from canopen import SdoAbortedError
 
-from firmware_sim.canopen_slave import EmulatorNetwork, Send, SlaveNode
-from firmware_sim.cia402 import PowerDriveSystem
-from firmware_sim.plant import Plant
-from youbot_hil.protocol.canopen import SDO_ABORT_RANGE, EmcyCode
+from firmware_sim.nodes.power_drive import PowerDriveSystem
+from firmware_sim.nodes.slave import SlaveNode
+from firmware_sim.world.plant import Plant
+from youbot_hil.protocol.canopen import SDO_ABORT_RANGE, EmcyCode, Send, SendOnlyNetwork
 from youbot_hil.protocol.cia402 import State
 
 MODE_CSV = 9
@@ -55,7 +55,7 @@ class DriveNode(SlaveNode):
         self,
         node_id: int,
         eds: Path,
-        network: EmulatorNetwork,
+        network: SendOnlyNetwork,
         send: Send,
         plant: Plant,
         joint: int,

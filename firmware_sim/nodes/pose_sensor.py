@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from firmware_sim.canopen_slave import EmulatorNetwork, Send, SlaveNode
-from firmware_sim.plant import Plant
+from firmware_sim.nodes.slave import SlaveNode
+from firmware_sim.world.plant import Plant
+from youbot_hil.protocol.canopen import Send, SendOnlyNetwork
 
 UNIT_M = 1e-5  #: 10 um per count (0x2103 = 10000 nm)
 STATUS_VALID = 0x01
@@ -29,7 +30,7 @@ class PoseSensorNode(SlaveNode):
         self,
         node_id: int,
         eds: Path,
-        network: EmulatorNetwork,
+        network: SendOnlyNetwork,
         send: Send,
         plant: Plant,
         noise_m: float = 0.0,

@@ -114,8 +114,3 @@ class YoubotKinematics:
             J[:, 4 + i] = (c * bx - s * by, s * bx + c * by, dh[i])
         J[:, 7] = 0.0  # joint 5 turns the tool about its own axis
         return J
-
-    def clamp(self, theta: Array) -> Array:
-        """theta inside the joint limits."""
-        g = self.geometry
-        return np.clip(theta, g.lower, g.upper)

@@ -11,155 +11,46 @@ applied and TPDOs sampled at SYNC (transmission type 1-240), and emergency messa
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-import canopen
 import structlog
 from canopen import SdoAbortedError
-from canopen import objectdictionary as odmod
 from canopen.sdo.server import SdoServer
 
+from firmware_sim.nodes.object_store import ObjectStore
+from firmware_sim.nodes.pdo_map import CompiledPdo, compile_pdo
 from youbot_hil.protocol.canopen import (
     EMCY_BASE,
     HEARTBEAT_BASE,
     SDO_ABORT_CANNOT_MAP,
+    SDO_ABORT_COMMAND,
+    SDO_ABORT_GENERAL,
     SDO_ABORT_PDO_LENGTH,
-    SDO_ABORT_RANGE_HIGH,
-    SDO_ABORT_RANGE_LOW,
     SDO_RX_BASE,
     SDO_TX_BASE,
     EmcyCode,
     NmtCommand,
     NmtState,
+    Send,
+    SendOnlyNetwork,
 )
-from youbot_hil.protocol.pdo import STRUCT_CODES
+from youbot_hil.protocol.eds import load_eds
 
-Send = Callable[[int, bytes], None]
-log = structlog.get_logger("firmware_sim.canopen_slave")
-SDO_ABORT_GENERAL = 0x08000000
-SDO_ABORT_COMMAND = 0x05040001
-
-
-class EmulatorNetwork(canopen.Network):
-    """The canopen library's view of our bus: SDO responses go to the emulator's transmit path."""
-
-    def __init__(self, send: Send) -> None:
-        super().__init__(bus=None)
-        self._send = send
-
-    def send_message(self, can_id: int, data: Any, remote: bool = False) -> None:
-        """Called by the SdoServer for its responses."""
-        self._send(can_id, bytes(data))
-
-
-@dataclass
-class CompiledPdo:
-    """One PDO with its mapping compiled to a struct format."""
-
-    number: int  # 1-based
-    cob_id: int
-    valid: bool
-    trans_type: int
-    fmt: struct.Struct
-    entries: tuple[tuple[int, int], ...]  # (index, subindex) per mapped object
-
-    @property
-    def size(self) -> int:
-        """Bytes of the PDO."""
-        return self.fmt.size
-
-
-class ObjectStore:
-    """Object dictionary values: what SDO reads and writes see, with the node's hooks."""
-
-    def __init__(self, od: odmod.ObjectDictionary) -> None:
-        self.object_dictionary = od
-        self.values: dict[tuple[int, int], bytes] = {}
-        self.readers: dict[tuple[int, int], Callable[[], int]] = {}  # live process values
-        self.validate: Callable[[int, int, int], None] | None = None  # may raise SdoAbortedError
-        self.changed: Callable[[int, int], None] | None = None
-
-    def variable(self, index: int, subindex: int) -> odmod.ODVariable:
-        """The dictionary entry (SdoAbortedError if absent)."""
-        od = self.object_dictionary
-        if index not in od:
-            raise SdoAbortedError(0x06020000)
-        obj = od[index]
-        if isinstance(obj, odmod.ODVariable):
-            # A VAR has only subindex 0: any other subindex names no object (CiA 301: 0x06090011);
-            # before this check, 0x1000:05 read the device type.
-            if subindex != 0:
-                raise SdoAbortedError(0x06090011)
-            return obj
-        # the subindices the EDS defines: canopen's ODArray makes up an entry for any subindex 1-255
-        # (``in`` is true for all of them), so 0x1016:02 used to be accepted and stored
-        if subindex not in obj.subindices:
-            raise SdoAbortedError(0x06090011)
-        var = obj[subindex]
-        assert isinstance(var, odmod.ODVariable)
-        return var
-
-    def get_data(self, index: int, subindex: int, check_readable: bool = False) -> bytes:
-        """SdoServer hook: the raw bytes of an entry."""
-        var = self.variable(index, subindex)
-        if check_readable and not var.readable:
-            raise SdoAbortedError(0x06010001)
-        live = self.readers.get((index, subindex))
-        if live is not None:
-            return bytes(var.encode_raw(live()))
-        key = (index, subindex)
-        if key in self.values:
-            return self.values[key]
-        return bytes(var.encode_raw(var.default if var.default is not None else 0))
-
-    def set_data(self, index: int, subindex: int, data: bytes, check_writable: bool = False) -> None:
-        """SdoServer hook: store an entry after type, range and device checks."""
-        var = self.variable(index, subindex)
-        if check_writable and not var.writable:
-            raise SdoAbortedError(0x06010002)
-        if var.data_type in odmod.NUMBER_TYPES and 8 * len(data) != len(var):
-            raise SdoAbortedError(0x06070010)
-        if var.data_type in odmod.INTEGER_TYPES:
-            value = int(var.decode_raw(bytes(data)))
-            if var.max is not None and value > var.max:
-                raise SdoAbortedError(SDO_ABORT_RANGE_HIGH)
-            if var.min is not None and value < var.min:
-                raise SdoAbortedError(SDO_ABORT_RANGE_LOW)
-            if self.validate is not None:
-                self.validate(index, subindex, value)
-        self.values[(index, subindex)] = bytes(data)
-        if self.changed is not None:
-            self.changed(index, subindex)
-
-    def get(self, index: int, subindex: int = 0) -> int:
-        """Integer value of an entry."""
-        var = self.variable(index, subindex)
-        return int(var.decode_raw(self.get_data(index, subindex)))
-
-    def reset(self, communication_only: bool) -> None:
-        """Back to the EDS defaults (0x1000-0x1FFF only for a communication reset)."""
-        if communication_only:
-            self.values = {k: v for k, v in self.values.items() if not 0x1000 <= k[0] <= 0x1FFF}
-        else:
-            self.values.clear()
+log = structlog.get_logger("firmware_sim.nodes.slave")
 
 
 class SlaveNode:
     """NMT, heartbeat, SDO, PDO and EMCY of one device; subclasses add the application."""
 
-    def __init__(self, node_id: int, eds: Path, network: EmulatorNetwork, send: Send) -> None:
+    def __init__(self, node_id: int, eds: Path, network: SendOnlyNetwork, send: Send) -> None:
         self.id = node_id
-        self.store = ObjectStore(canopen.import_od(str(eds), node_id))
+        self.store = ObjectStore(load_eds(eds, node_id))
         self.store.validate = self._validate
         self.store.changed = self._changed
         self.sdo = SdoServer(SDO_RX_BASE + node_id, SDO_TX_BASE + node_id, self.store)
         self.sdo.network = network
         # canopen's SdoServer packs its abort replies with the index of the last initiate request and
-        # starts with None: a segment request or an invalid command specifier as a node's first SDO
-        # request raised struct.error out of on_request, which ended the emulator's loop. Start at 0:0.
+        # starts with None, which a segment request as a node's first SDO request cannot be packed with
         self.sdo._index = 0
         self.sdo._subindex = 0
         self._send = send
@@ -276,24 +167,10 @@ class SlaveNode:
 
     # ------------------------------------------------------------------ PDO
 
-    def _compile(self, comm: int, mapping: int, number: int) -> CompiledPdo | None:
-        if comm not in self.store.object_dictionary:
-            return None
-        cob = self.store.get(comm, 1)
-        trans = self.store.get(comm, 2)
-        entries = []
-        fmt = "<"
-        for sub in range(1, self.store.get(mapping, 0) + 1):
-            e = self.store.get(mapping, sub)
-            index, subindex = e >> 16, (e >> 8) & 0xFF
-            fmt += STRUCT_CODES[self.store.variable(index, subindex).data_type or 0]
-            entries.append((index, subindex))
-        return CompiledPdo(number, cob & 0x7FF, not cob & 0x80000000, trans, struct.Struct(fmt), tuple(entries))
-
     def compile_pdos(self) -> None:
         """Rebuild the PDO codecs from the dictionary (after boot or an SDO change)."""
-        self.rpdos = [p for n in range(4) if (p := self._compile(0x1400 + n, 0x1600 + n, n + 1)) is not None]
-        self.tpdos = [p for n in range(4) if (p := self._compile(0x1800 + n, 0x1A00 + n, n + 1)) is not None]
+        self.rpdos = [p for n in range(4) if (p := compile_pdo(self.store, 0x1400 + n, 0x1600 + n, n + 1)) is not None]
+        self.tpdos = [p for n in range(4) if (p := compile_pdo(self.store, 0x1800 + n, 0x1A00 + n, n + 1)) is not None]
         self._rpdo_by_cob = {p.cob_id: p for p in self.rpdos if p.valid and p.entries}
 
     def rpdo_cob_ids(self) -> list[int]:
