@@ -78,7 +78,14 @@ class StreamStopped:
     """No setpoint came for stream_timeout_s: the trajectory was replaced by a hold."""
 
 
-Note = Started | StreamStopped
+@dataclass(frozen=True)
+class ProbeDone:
+    """The start-up probe fitted J_hat(0): tracking begins (a pending setpoint starts now)."""
+
+    cycles: int
+
+
+Note = Started | StreamStopped | ProbeDone
 
 
 class Tracker:
@@ -98,6 +105,7 @@ class Tracker:
         self._pending: Setpoint | None = None
         self._setpoint_at = 0.0
         self._gap = True
+        self._probe_cycles = 0
 
     def stop(self) -> None:
         """The activation ended: nothing pending, nothing to follow, zero velocity."""
@@ -165,6 +173,8 @@ class Tracker:
             self._gap = False
             ctrl.mark_gap()
         if ctrl.phase is Phase.TRACKING:
+            if self.phase == "probing":
+                notes.append(ProbeDone(self._probe_cycles))
             if self.traj is None and (started := self._start(self._pending, now, chi)) is not None:
                 notes.append(started)
             timeout = self.stream_timeout_s
@@ -184,6 +194,7 @@ class Tracker:
         else:
             self.chi_d[...] = chi
             self.chi_d_dot[...] = 0.0
+            self._probe_cycles = self._probe_cycles + 1 if self.phase == "probing" else 1
             self.phase = "probing"
         self.omega[...] = ctrl.step(chi, omega_measured, self.chi_d, self.chi_d_dot)
         return self.omega

@@ -20,7 +20,7 @@ import structlog
 
 from youbot_hil.control.controller import Phase, TaskSpaceController
 from youbot_hil.control.estimator import Array
-from youbot_hil.control.tracking import Note, Started, Tracker
+from youbot_hil.control.tracking import Note, ProbeDone, Started, Tracker
 from youbot_hil.hardware.interface import DriveCommand, Hardware, HardwareError, NodeIdentity
 from youbot_hil.infra.clock import SystemClock
 from youbot_hil.infra.sdnotify import SdNotifier
@@ -220,6 +220,9 @@ class ControlLoop:
         if isinstance(note, Started):
             detail = {"seq": note.seq, "kind": note.kind, "approach_s": note.approach_s, "duration_s": note.duration_s}
             self.reporter.event("info", f"setpoint {note.kind} accepted", detail=detail)
+        elif isinstance(note, ProbeDone):
+            detail = {"cycles": note.cycles, "estimator": self.controller.estimator.name}
+            self.reporter.event("info", "probe done: J_hat(0) fitted, tracking", reason="probe done", detail=detail)
         else:
             self.reporter.event("warning", "setpoint stream stopped: holding", reason="setpoint timeout")
 
