@@ -8,15 +8,21 @@ liveliness token ``alive`` so tools and tests can wait for the emulator.
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
+import structlog
 import zenoh
-from pydantic import ValidationError
 
+from youbot_hil.infra.events import EventLog, event_publisher
 from youbot_hil.infra.zenoh_session import json_encoding
+from youbot_hil.protocol.inbound import decode
 from youbot_hil.protocol.keys import Keys
-from youbot_hil.protocol.messages import Event, SimFault
+from youbot_hil.protocol.messages import SimFault
+
+log = structlog.get_logger("firmware_sim.link")
+
+
+MAX_FAULT_BYTES = 4096  #: a fault injection is a few dozen bytes
 
 
 class SimLink:
@@ -27,39 +33,29 @@ class SimLink:
         self._truth = session.declare_publisher(
             keys.sim_truth, encoding=json_encoding("SimTruth"), congestion_control=cc.DROP
         )
-        self._event = session.declare_publisher(
-            keys.sim_event, encoding=json_encoding("Event"), congestion_control=cc.BLOCK, express=True
-        )
+        self._event = event_publisher(session, keys.sim_event)
+        self._events = EventLog(self._event.put, "sim", log)
         self._faults = session.declare_subscriber(keys.sim_fault, zenoh.handlers.RingChannel(64))
         self._token = session.liveliness().declare_token(f"{keys.sim}/alive")
-        self._seq = 0
 
     def truth(self, payload: bytes) -> None:
         """…/sim/truth."""
         self._truth.put(payload)
 
     def event(self, kind: str, message: str, detail: dict[str, Any]) -> None:
-        """…/sim/event."""
-        self._seq += 1
-        ev = Event(
-            stamp=time.time(),
-            seq=self._seq,
-            kind="warning" if kind == "fault_injected" else "info",
-            message=message,
-            source="sim",
-            reason=kind,
-            detail=detail,
-        )
-        self._event.put(ev.model_dump_json().encode())
+        """…/sim/event: ``kind`` (fault_injected, fault_ended, rejected) is the event's reason."""
+        self._events.put("warning" if kind == "fault_injected" else "info", message, reason=kind, detail=detail)
 
-    def faults(self) -> list[SimFault | str]:
-        """Fault injections received since the last call (or the reason one was invalid)."""
+    def faults(self, limit: int = 16) -> list[SimFault | str]:
+        """Fault injections received since the last call (or the reason one was invalid), at most limit."""
         out: list[SimFault | str] = []
-        while (s := self._faults.try_recv()) is not None:
-            try:
-                out.append(SimFault.model_validate_json(s.payload.to_bytes()))
-            except ValidationError as err:
-                out.append(f"invalid fault injection: {err.errors()[0]['msg']}")
+        while len(out) < limit and (s := self._faults.try_recv()) is not None:
+            size = len(s.payload)
+            if size > MAX_FAULT_BYTES:  # refused before it is copied out of Zenoh
+                out.append(f"invalid fault injection: payload of {size} bytes exceeds {MAX_FAULT_BYTES}")
+                continue
+            got = decode(SimFault, str(s.key_expr), s.payload.to_bytes(), MAX_FAULT_BYTES)
+            out.append(got if isinstance(got, SimFault) else f"invalid fault injection: {got.reason}")
         return out
 
     def close(self) -> None:

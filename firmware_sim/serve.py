@@ -69,13 +69,14 @@ def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
                 for f in link.faults():
                     if isinstance(f, str):
                         link.event("rejected", f, {})
-                        log.warning("fault rejected", reason=f)
                         continue
                     try:
                         emu.inject(f)
                     except FaultError as err:
                         link.event("rejected", str(err), f.model_dump(exclude_none=True))
-                        log.warning("fault rejected", reason=str(err))
+                    except Exception as err:  # last resort: a fault injection never ends the emulator
+                        log.exception("fault injection failed", fault=f.fault)
+                        link.event("rejected", f"fault injection failed: {type(err).__name__}", {"fault": f.fault})
     finally:
         s = emu.stats
         log.info("stopping", frames_rx=s.frames_rx, frames_tx=s.frames_tx, syncs=s.syncs, dropped=s.dropped)

@@ -38,7 +38,7 @@ from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import EstimatorTelemetry, StateTelemetry
 from youbot_hil.record.inspect import inspect
 from youbot_hil.record.reader import Recording
-from youbot_hil.record.recorder import connect_config, status_key
+from youbot_hil.record.recorder import MAX_EXTRA_KEYS, connect_config, status_key
 from youbot_hil.record.replay import replay
 from youbot_hil.record.schemas import CAN_TOPIC, INVALID_TOPIC, LOG_TOPIC, CanFrame, InvalidPayload
 
@@ -549,3 +549,57 @@ def test_the_benchmark_counts_every_message_it_sends(tmp_path: Path) -> None:
     assert result["recorder_exit"] == 0 and result["file_matches_status"]
     assert result["file_messages"] == sum(lv["written"] for lv in result["levels"]) + 2  # + its event, on /log too
     assert set(result["goals"]) and isinstance(result["pass"], bool)
+
+
+def test_hostile_payloads_go_to_invalid_and_never_stop_the_recorder(rig: Rig, tmp_path: Path) -> None:
+    """A nesting bomb on a key without a model, duplicate keys, binary junk, and more keys than the
+    recorder gives channels to: all kept (on /invalid when they must be), the recorder alive."""
+    out = tmp_path / "hostile.mcap"
+    p = rig.start(out)
+    bomb = b"[" * 1000 + b"]" * 1000
+    rig.put(f"{rig.keys.root}/junk", bomb)
+    rig.put(rig.keys.state, b'{"k": 1, "k": 2}')
+    rig.put(f"{rig.keys.root}/bin", bytes(range(256)))
+    for i in range(MAX_EXTRA_KEYS + 20):  # keys a sender makes up: bounded channels
+        rig.put(f"{rig.keys.root}/made-up/{i}", b'{"a": 1}')
+    rig.wait_status(lambda st: st["samples"] >= 3 + MAX_EXTRA_KEYS + 20, "every hostile sample recorded")
+    assert p.poll() is None, rig.log(p)
+    assert rig.stop(p) == 0
+    rec = Recording(out)
+    invalid = [InvalidPayload.model_validate_json(m.data) for m in rec.messages([INVALID_TOPIC])]
+    by_key = {i.key: i for i in invalid}
+    assert "recursion limit" in by_key[f"{rig.keys.root}/junk"].error
+    assert base64.b64decode(by_key[f"{rig.keys.root}/junk"].payload) == bomb  # kept whole
+    assert "duplicate key" in by_key[rig.keys.state].error
+    assert "Invalid JSON" in by_key[f"{rig.keys.root}/bin"].error
+    made_up = {m.topic for m in rec.messages() if "/made-up/" in m.topic}
+    assert len(made_up) == MAX_EXTRA_KEYS - 2  # junk and bin took two of the channels
+    assert sum("no channel" in i.error for i in invalid) == 22
+
+
+@pytest.mark.parametrize("attempt", range(3))
+def test_the_stop_event_reaches_clients_and_peers(rig: Rig, tmp_path: Path, attempt: int) -> None:
+    """The recorder's last event leaves before its session closes: a client of the daemon's session
+    and a peer linked to it both hear "recording stopped". The recorder is a peer of two sessions
+    (the daemon's and the emulator's), as in the demo's layout."""
+    sim_ep = f"tcp/127.0.0.1:{free_port()}"
+    sim = open_session(ZenohConfig(mode="peer", listen=[sim_ep]))
+    peer = open_session(ZenohConfig(mode="peer", listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[rig.endpoint]))
+    client = open_session(ZenohConfig(mode="client", listen=[], connect=[rig.endpoint]))
+    subs = [s.declare_subscriber(rig.keys.event, zenoh.handlers.RingChannel(100)) for s in (peer, client)]
+    try:
+        time.sleep(0.5)  # both links are up before the recorder starts
+        p = rig.start(tmp_path / f"stop-{attempt}.mcap", "--connect", sim_ep)
+        assert rig.stop(p) == 0
+        for sub, who in zip(subs, ("peer", "client"), strict=True):
+            got = wait_until(
+                lambda sub=sub: any(
+                    json.loads(s.payload.to_bytes())["message"] == "recording stopped" for s in iter(sub.try_recv, None)
+                ),
+                5,
+                f"the stop event at the {who}",
+            )
+            assert got
+    finally:
+        for s in (peer, client, sim):
+            s.close()

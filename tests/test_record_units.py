@@ -14,13 +14,14 @@ import pytest
 import zenoh
 from pydantic import BaseModel
 
+from youbot_hil.infra.events import EventLog, event_publisher
 from youbot_hil.infra.settings import DATA_DIR as CONFIG_DIR
 from youbot_hil.infra.zenoh_session import ZenohConfig, build_config
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import Event, schemas
 from youbot_hil.record.export import candump_line
 from youbot_hil.record.reader import Recording, RecordingFormatError
-from youbot_hil.record.recorder import Recorder, RecorderEvents, RecorderLoop, RecordOptions, StopRequest, status_key
+from youbot_hil.record.recorder import Recorder, RecorderLoop, RecordOptions, StopRequest, status_key
 from youbot_hil.record.schemas import (
     ANY_JSON_SCHEMA,
     CAN_TOPIC,
@@ -265,10 +266,11 @@ def test_the_loop_survives_a_lost_bus_and_stops_under_traffic(tmp_path: Path, br
         events = session.declare_subscriber(keys.event, zenoh.handlers.RingChannel(16))
         sub = session.declare_subscriber(f"{keys.root}/**", zenoh.handlers.RingChannel(64))
         status = session.declare_queryable(status_key(keys), zenoh.handlers.RingChannel(4))
+        publisher = event_publisher(session, keys.event)
         sink = McapSink(tmp_path / "l.mcap", {})
         opts = RecordOptions(robot="loop", connect=[], can="fake", output=tmp_path / "l.mcap", chunk_s=0.05)
         loop = RecorderLoop(
-            Recorder(sink, keys, "fake"), sink, sub, status, _Bus(broken), RecorderEvents(session, keys), opts
+            Recorder(sink, keys, "fake"), sink, sub, status, _Bus(broken), EventLog(publisher.put, "recorder"), opts
         )
         session.put(f"{keys.root}/note", b'{"a": 1}')
         stop = StopRequest()

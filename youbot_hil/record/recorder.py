@@ -31,14 +31,16 @@ from typing import Any, Final
 import can
 import structlog
 import zenoh
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel
 
 from youbot_hil import __version__
 from youbot_hil.infra import logs
 from youbot_hil.infra.canbus import open_bus
+from youbot_hil.infra.events import LINGER_S, EventLog, event_publisher
 from youbot_hil.infra.zenoh_session import SessionError, ZenohConfig, json_encoding, open_session, tool_config
+from youbot_hil.protocol.inbound import Rejection, decode, decode_any
 from youbot_hil.protocol.keys import Keys
-from youbot_hil.protocol.messages import Event, EventKind
+from youbot_hil.protocol.messages import Event
 from youbot_hil.record.schemas import (
     ANY_JSON,
     ANY_JSON_SCHEMA,
@@ -62,6 +64,7 @@ from youbot_hil.system.config import DaemonConfig
 
 log = structlog.get_logger("youbot_hil.record")
 
+MAX_EXTRA_KEYS: Final = 256  #: keys without a wire model that get a channel of their own; the rest go to /invalid
 POLL_S: Final = 0.01  #: longest wait for a CAN frame before the Zenoh ring is drained again
 RING: Final = 8192  #: Zenoh samples held while the loop is busy (bounded: the oldest are dropped)
 FRAMES_PER_TURN: Final = 2000  #: CAN frames read in a row before the ring gets its turn
@@ -117,9 +120,11 @@ def _stamp_ns(stamp: object, default: int) -> int:
 class Recorder:
     """Turns Zenoh samples and CAN frames into messages of the sink, and counts them."""
 
-    def __init__(self, sink: McapSink, keys: Keys, can_bus: str | None) -> None:
+    def __init__(self, sink: McapSink, keys: Keys, can_bus: str | None, max_bytes: int = 131_072) -> None:
         self._sink = sink
         self._models = models_by_key(keys)
+        self._max_bytes = max_bytes
+        self._extra_keys = 0
         self.samples = 0
         self.invalid = 0
         self.can_frames = 0
@@ -141,10 +146,26 @@ class Recorder:
         self.by_topic[topic] = self.by_topic.get(topic, 0) + 1
 
     def sample(self, key: str, payload: bytes, encoding: str, put: bool, now_ns: int) -> None:
-        """One Zenoh sample: on its key's channel if valid, else whole on /invalid."""
+        """One Zenoh sample: on its key's channel if valid, else whole on /invalid. Never raises but
+        for the recording itself (RecordingError): a sample that trips the recorder is kept as invalid."""
         self.samples += 1
+        try:
+            self._sample(key, payload, encoding, put, now_ns)
+        except RecordingError:
+            raise
+        except Exception as err:  # last resort: what a sender puts can never end the recording
+            log.exception("sample not recorded normally", key=key[:200], bytes=len(payload))
+            self._invalid(key, put, encoding, f"recorder error: {type(err).__name__}", payload, now_ns)
+
+    def _sample(self, key: str, payload: bytes, encoding: str, put: bool, now_ns: int) -> None:
         model = self._models.get(key)
         if not self._sink.defined(key):
+            if model is None and self._extra_keys >= MAX_EXTRA_KEYS:
+                self._invalid(
+                    key, put, encoding, f"no channel: over {MAX_EXTRA_KEYS} keys without a model", payload, now_ns
+                )
+                return
+            self._extra_keys += model is None
             self._define(key, model, encoding)
         stamp_ns = now_ns
         event: Event | None = None
@@ -152,33 +173,33 @@ class Recorder:
         if not put:
             error = "delete"
         elif model is not None:
-            try:
-                value = model.model_validate_json(payload)
-            except ValidationError as err:
-                first = err.errors()[0]
-                error = f"not a {model.__name__}: {'.'.join(map(str, first['loc'])) or '(message)'}: {first['msg']}"
+            value = decode(model, key, payload, self._max_bytes)
+            if isinstance(value, Rejection):
+                error = value.reason
             else:
                 stamp_ns = _stamp_ns(getattr(value, "stamp", None), now_ns)
                 event = value if isinstance(value, Event) else None
         else:
-            try:
-                doc = json.loads(payload)
-            except ValueError as err:
-                error = f"not JSON: {err}"
+            doc = decode_any(key, payload, self._max_bytes)
+            if isinstance(doc, Rejection):
+                error = doc.reason
             else:
                 stamp_ns = _stamp_ns(doc.get("stamp") if isinstance(doc, dict) else None, now_ns)
         if error is not None:
-            self.invalid += 1
-            self._sink.write(
-                INVALID_TOPIC, now_ns, now_ns, invalid_json(key, "put" if put else "delete", encoding, error, payload)
-            )
-            self._count(INVALID_TOPIC)
+            self._invalid(key, put, encoding, error, payload, now_ns)
             return
         self._sink.write(key, now_ns, stamp_ns, payload)
         self._count(key)
         if event is not None:
             self._sink.write(LOG_TOPIC, now_ns, stamp_ns, log_json(event, key, stamp_ns))
             self._count(LOG_TOPIC)
+
+    def _invalid(self, key: str, put: bool, encoding: str, error: str, payload: bytes, now_ns: int) -> None:
+        self.invalid += 1
+        self._sink.write(
+            INVALID_TOPIC, now_ns, now_ns, invalid_json(key, "put" if put else "delete", encoding, error, payload)
+        )
+        self._count(INVALID_TOPIC)
 
     def frame(self, msg: can.Message, now_ns: int) -> None:
         """One CAN frame, with the bus timestamp as publish_time."""
@@ -197,34 +218,6 @@ class Recorder:
             "can_lag_max_s": f"{self.can_lag_max_s:.6f}",
             "by_topic": json.dumps({**self.by_topic, CAN_TOPIC: self.can_frames}, sort_keys=True),
         }
-
-
-class RecorderEvents:
-    """The recorder's own events on ``youbot/<robot>/event``, reliable like the daemon's."""
-
-    def __init__(self, session: zenoh.Session, keys: Keys) -> None:
-        self._pub = session.declare_publisher(
-            keys.event,
-            encoding=json_encoding("Event"),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.DATA_HIGH,
-            express=True,
-        )
-        self._seq = 0
-
-    def put(self, kind: EventKind, message: str, reason: str | None = None, **detail: Any) -> None:
-        """Publish one event."""
-        self._seq += 1
-        ev = Event(
-            stamp=time.time(),
-            seq=self._seq,
-            kind=kind,
-            message=message,
-            source="recorder",
-            reason=reason,
-            detail=detail,
-        )
-        self._pub.put(ev.model_dump_json().encode())
 
 
 @dataclass(frozen=True)
@@ -296,15 +289,23 @@ def run(opts: RecordOptions) -> int:
             log.warning("zenoh session close failed", error=str(err))
 
 
-def _fail(events: RecorderEvents, what: str, err: Exception, **detail: Any) -> int:
-    events.put("fault", f"recording stopped: {what}", reason=str(err), **detail)
-    log.error("recording stopped", what=what, error=str(err), **detail)
+def _fail(events: EventLog, what: str, err: Exception, **detail: Any) -> int:
+    events.put("fault", f"recording stopped: {what}", reason=str(err), detail=detail)
     print(f"youbot-hil record: {what}: {err}", file=sys.stderr)
     return 1
 
 
 def _record(opts: RecordOptions, keys: Keys, session: zenoh.Session, stop: StopRequest) -> int:
-    events = RecorderEvents(session, keys)
+    publisher = event_publisher(session, keys.event)
+    events = EventLog(publisher.put, "recorder", log)
+    try:
+        return _record_to(opts, keys, session, stop, events)
+    finally:
+        time.sleep(LINGER_S)  # the last event must leave before the session closes (peers too)
+        publisher.undeclare()
+
+
+def _record_to(opts: RecordOptions, keys: Keys, session: zenoh.Session, stop: StopRequest, events: EventLog) -> int:
     sub = session.declare_subscriber(f"{keys.root}/**", zenoh.handlers.RingChannel(RING))
     status = session.declare_queryable(status_key(keys), zenoh.handlers.RingChannel(16))
     try:
@@ -325,8 +326,9 @@ def _record(opts: RecordOptions, keys: Keys, session: zenoh.Session, stop: StopR
             except (can.CanError, OSError, ValueError) as err:
                 sink.close({"error": f"CAN bus {opts.can}: {err}"})
                 return _fail(events, f"cannot open the CAN bus {opts.can}", err)
-        loop = RecorderLoop(Recorder(sink, keys, opts.can), sink, sub, status, bus, events, opts)
-        events.put("info", f"recording to {sink.path}", file=str(sink.path))
+        recorder = Recorder(sink, keys, opts.can, opts.config.zenoh.max_message_bytes)
+        loop = RecorderLoop(recorder, sink, sub, status, bus, events, opts)
+        events.put("info", f"recording to {sink.path}", detail={"file": str(sink.path)})
         log.info("recording", file=str(sink.path), robot=opts.robot, zenoh=opts.connect, can=opts.can)
         loop.run(stop)
         sink.close(loop.rec.stats())
@@ -337,7 +339,7 @@ def _record(opts: RecordOptions, keys: Keys, session: zenoh.Session, stop: StopR
     finally:
         if bus is not None:
             bus.shutdown()
-    events.put("info", "recording stopped", files=[str(p) for p in sink.files], messages=sink.total)
+    events.put("info", "recording stopped", detail={"files": [str(p) for p in sink.files], "messages": sink.total})
     log.info("recording stopped", files=[str(p) for p in sink.files], **loop.rec.stats())
     return 0
 
@@ -352,7 +354,7 @@ class RecorderLoop:
         sub: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]],
         status: zenoh.Queryable[zenoh.handlers.Handler[zenoh.Query]],
         bus: can.BusABC | None,
-        events: RecorderEvents,
+        events: EventLog,
         opts: RecordOptions,
     ) -> None:
         self.rec = rec
@@ -416,8 +418,7 @@ class RecorderLoop:
 
     def _lost(self, reason: str) -> None:
         """Keep recording Zenoh, say from when CAN is missing, and try the bus again every REOPEN_S."""
-        self._events.put("fault", "CAN bus lost: recording Zenoh only", reason=reason, bus=self._opts.can)
-        log.error("CAN bus lost", bus=self._opts.can, error=reason)
+        self._events.put("fault", "CAN bus lost: recording Zenoh only", reason=reason, detail={"bus": self._opts.can})
         if self._bus is not None:
             self._bus.shutdown()
         self._bus = None
@@ -433,8 +434,7 @@ class RecorderLoop:
             log.info("CAN bus still lost", bus=self._opts.can, error=str(err))
             self._reopen_at = time.monotonic() + REOPEN_S
             return
-        self._events.put("recovered", "CAN bus back: recording it again", bus=self._opts.can)
-        log.info("CAN bus back", bus=self._opts.can)
+        self._events.put("recovered", "CAN bus back: recording it again", detail={"bus": self._opts.can})
 
     def _samples(self) -> int:
         n = 0
