@@ -25,7 +25,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from benchmarks import accuracy, report, scale
-from youbot_hil.bench import loop, step, zenoh_latency
+from youbot_hil.bench import hostile, loop, step, zenoh_latency
 from youbot_hil.bench import record as record_bench
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -106,6 +106,7 @@ def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
         ("record", lambda: record_bench.run(seconds=14.0 if quick else 60.0)),
         ("firmware_sim", lambda: _firmware_sim_bench(8.0 if quick else 30.0)),
         ("scale", lambda: _scale(quick)),
+        ("hostile", lambda: hostile.run(seconds=10.0 if quick else 60.0)),
     ]
 
 

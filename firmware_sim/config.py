@@ -43,6 +43,12 @@ class EmulatorConfig(Section):
     zenoh: ZenohConfig = ZenohConfig(listen=["tcp/127.0.0.1:7448"])
     scenario: ConfigPath | None = Field(None, description="time-scripted fault scenario (TOML)")
     seed: int = 0
+    sched_fifo: bool = Field(
+        False,
+        description="run the emulator SCHED_FIFO (all its threads): on a loaded bench it stands for drives "
+        "that a busy host never starves",
+    )
+    rt_priority: int = Field(70, ge=1, le=99, description="below the daemon's loop (80)")
     logging: LoggingConfig = LoggingConfig()
 
     @field_validator("drive_eds")

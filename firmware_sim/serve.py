@@ -14,6 +14,7 @@ from firmware_sim.config import EmulatorConfig
 from firmware_sim.emulator import Emulator
 from firmware_sim.faults import FaultError, load_scenario
 from firmware_sim.link import SimLink
+from youbot_hil.infra import realtime
 from youbot_hil.infra.zenoh_session import SessionError, open_session
 from youbot_hil.protocol.keys import Keys
 
@@ -23,6 +24,11 @@ log = structlog.get_logger("firmware_sim.serve")
 def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
     """Serve cfg.can.bus until SIGTERM/SIGINT; exit code."""
     from firmware_sim.bus.attach import serve_bus
+
+    if cfg.sched_fifo:  # before any thread starts: the hub's I/O thread and Zenoh's inherit it
+        _, warnings = realtime.apply(True, cfg.rt_priority, False, None)
+        for w in warnings:
+            log.warning("realtime", detail=w)
 
     try:
         bus, close_bus, hub = serve_bus(cfg.can.bus, cfg.handshake_quiet_s)

@@ -107,7 +107,11 @@ def _free_port() -> int:
         ("canopen", "drive_eds = 'empty.eds'", "canopen.drive_eds: EDS {dir}/empty.eds lacks object(s) 0x1000"),
         ("zenoh", "listen = ['tcp/127.0.0.1']", "zenoh.listen: 'tcp/127.0.0.1': expected tcp/HOST:PORT"),
         ("zenoh", "connect = ['bogus']", "zenoh.connect: 'bogus' is not PROTOCOL/ADDRESS"),
-        ("zenoh", "listen = ['tcp/127.0.0.1:99999']", "zenoh.listen: 'tcp/127.0.0.1:99999': port '99999' is not a number from 1 to 65535"),
+        (
+            "zenoh",
+            "listen = ['tcp/127.0.0.1:99999']",
+            "zenoh.listen: 'tcp/127.0.0.1:99999': port '99999' is not a number",
+        ),
         ("loop", "rate_hz = 1000.0", "loop.rate_hz: 1000 Hz needs 342 % of the 1000 kbit/s bus"),
     ],
 )

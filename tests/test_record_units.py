@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import base64
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import Event, schemas
 from youbot_hil.record.export import candump_line
 from youbot_hil.record.reader import Recording, RecordingFormatError
-from youbot_hil.record.recorder import Recorder, RecorderLoop, RecordOptions, StopRequest, status_key
+from youbot_hil.record.recorder import Inbox, Recorder, RecorderLoop, RecordOptions, StopRequest, status_key
 from youbot_hil.record.schemas import (
     ANY_JSON_SCHEMA,
     CAN_TOPIC,
@@ -264,18 +265,21 @@ def test_the_loop_survives_a_lost_bus_and_stops_under_traffic(tmp_path: Path, br
     session = zenoh.open(build_config(ZenohConfig(mode="peer", listen=[], connect=[])))
     try:
         events = session.declare_subscriber(keys.event, zenoh.handlers.RingChannel(16))
-        sub = session.declare_subscriber(f"{keys.root}/**", zenoh.handlers.RingChannel(64))
+        inbox = Inbox(1 << 20)
+        sub = session.declare_subscriber(f"{keys.root}/**", inbox)
         status = session.declare_queryable(status_key(keys), zenoh.handlers.RingChannel(4))
         publisher = event_publisher(session, keys.event)
         sink = McapSink(tmp_path / "l.mcap", {})
         opts = RecordOptions(robot="loop", connect=[], can="fake", output=tmp_path / "l.mcap", chunk_s=0.05)
         loop = RecorderLoop(
-            Recorder(sink, keys, "fake"), sink, sub, status, _Bus(broken), EventLog(publisher.put, "recorder"), opts
+            Recorder(sink, keys, "fake"), sink, inbox, status, _Bus(broken), EventLog(publisher.put, "recorder"), opts
         )
         session.put(f"{keys.root}/note", b'{"a": 1}')
         stop = StopRequest()
         stop.requested = True  # the loop drains what arrived, for a bounded time, then returns
+        time.sleep(0.2)  # the put reaches the inbox (a callback on Zenoh's thread)
         loop.run(stop)
+        sub.undeclare()
         sink.close(loop.rec.stats())
         got = [m.topic for m in Recording(tmp_path / "l.mcap").messages()]
         assert f"{keys.root}/note" in got

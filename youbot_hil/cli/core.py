@@ -53,6 +53,10 @@ def _bench(args: argparse.Namespace) -> int:
         from youbot_hil.bench import zenoh_latency
 
         result = zenoh_latency.run(rate=args.rate, n=args.setpoints)
+    elif args.what == "hostile":
+        from youbot_hil.bench import hostile
+
+        result = hostile.run(seconds=args.seconds)
     else:
         from youbot_hil.bench import record
 
@@ -90,11 +94,11 @@ def register(sub: Any) -> None:
     sch.set_defaults(func=_schema)
 
     b = sub.add_parser("bench", help="benchmarks against a baseline measured in the same run")
-    b.add_argument("what", choices=["step", "loop", "zenoh", "record"])
+    b.add_argument("what", choices=["step", "loop", "zenoh", "record", "hostile"])
     b.add_argument("--json", action="store_true")
     b.add_argument("--steps", type=int, default=20_000, help="step: controller steps")
     b.add_argument("--rate", type=float, default=200.0, help="loop, zenoh: control rate (Hz)")
-    b.add_argument("--seconds", type=float, default=60.0, help="loop, record: duration")
+    b.add_argument("--seconds", type=float, default=60.0, help="loop, record, hostile: duration")
     b.add_argument("--fifo", action="store_true", help="loop: SCHED_FIFO for the daemon and the floor")
     b.add_argument("--no-recorder", action="store_true", help="loop: without the recorder")
     b.add_argument("--can", default=None, help="loop: bus (default: the emulator's socketcand hub)")

@@ -75,6 +75,8 @@ class MemoryOutbound:
     states: list[dict[str, Any]] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
     estimator_payloads: int = 0
+    events_dropped: int = 0
+    telemetry_dropped: int = 0
 
     def state(self, payload: bytes) -> None:
         """…/telemetry/state."""

@@ -64,6 +64,13 @@ class ZenohConfig(Section):
     tls_private_key: ConfigPath | None = None
     access_control_file: ConfigPath | None = Field(None, description="JSON5 access_control block for this session")
     open_timeout_s: float = Field(10.0, gt=0.0)
+    drop_wait_us: int = Field(
+        50,
+        ge=0,
+        le=1_000_000,
+        description="how long a best-effort put (telemetry) may wait for room in a full queue before it is "
+        "dropped; eclipse-zenoh's default of 1000 us let a congested link take 1 ms of every cycle",
+    )
     max_message_bytes: int = Field(
         131_072,
         ge=4096,
@@ -88,7 +95,18 @@ def build_config(cfg: ZenohConfig, *, listen: bool = True) -> zenoh.Config:
         "scouting": {"multicast": {"enabled": bool(cfg.multicast_scouting)}, "delay": 0},
         "listen": {"endpoints": list(cfg.listen) if listen else []},
         "connect": {"endpoints": list(cfg.connect)},
-        "transport": {"link": {"tx": {"lease": LEASE_MS}, "rx": {"max_message_size": cfg.max_message_bytes}}},
+        "transport": {
+            "link": {
+                "tx": {
+                    "lease": LEASE_MS,
+                    "queue": {"congestion_control": {"drop": {"wait_before_drop": cfg.drop_wait_us}}},
+                },
+                "rx": {"max_message_size": cfg.max_message_bytes},
+            },
+            # shared memory is for large payloads between processes of one host, which this system does
+            # not send; enabled, a flood of 100 KB payloads left 20 MB resident in a plain subscriber, 3 MB off
+            "shared_memory": {"enabled": False},
+        },
     }
     auth: dict[str, Any] = {}
     if cfg.usrpwd_dictionary_file is not None:

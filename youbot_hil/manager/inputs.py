@@ -103,7 +103,7 @@ class Inputs:
             elif isinstance(got, Command):
                 stop |= self._command(got, state, now, intents)
             else:
-                self._setpoint(got, state, tracking, intents)
+                self._setpoint(got, state, tracking, now, intents)
         if stop:
             intents.insert(0, Estop())  # first: nothing else of this cycle may move the robot
         self.reporter.flush(now)
@@ -119,7 +119,7 @@ class Inputs:
             return True
         if (why := command_refusal(c, state)) is not None:
             self.rejected += 1
-            rep.event("rejected", f"command {c} refused", reason=why, detail={"command": c, "seq": cmd.seq})
+            rep.refused("cmd", f"command {c} refused", why, {"command": c, "seq": cmd.seq}, now)
             return False
         self.commands_accepted += 1
         rep.event("info", f"command {c} accepted", detail={"command": c, "seq": cmd.seq, "state": state.value})
@@ -134,13 +134,13 @@ class Inputs:
             intents.append(SelectController(cmd.controller))
         return False
 
-    def _setpoint(self, sp: Setpoint, state: State, tracking: bool, intents: list[Intent]) -> None:
+    def _setpoint(self, sp: Setpoint, state: State, tracking: bool, now: float, intents: list[Intent]) -> None:
         rep = self.reporter
         kind = sp.target.kind
         if state is not State.ACTIVE and not (sp.queue and state is State.INACTIVE):
             self.rejected += 1
             why = f"setpoints are taken while active, not {state.value} (activate first, or send it with queue: true)"
-            rep.event("rejected", f"setpoint {kind} refused", reason=why, detail={"seq": sp.seq, "kind": kind})
+            rep.refused("setpoint", f"setpoint {kind} refused", why, {"seq": sp.seq, "kind": kind}, now)
             return
         self.setpoints_accepted += 1
         if not tracking:

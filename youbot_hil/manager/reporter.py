@@ -38,6 +38,9 @@ class TelemetryConfig(Section):
 class Outbound(Protocol):
     """Where telemetry, events and status go (ZenohOutbound, or the offline runner's memory)."""
 
+    events_dropped: int  #: events that could not be sent (a stuck subscriber)
+    telemetry_dropped: int  #: telemetry samples that could not be sent
+
     def state(self, payload: bytes) -> None: ...
     def estimator(self, payload: bytes) -> None: ...
     def timing(self, payload: bytes) -> None: ...
@@ -98,14 +101,21 @@ class Reporter:
             self._limited[cls] += 1
             self.rejections_summed += 1
             return
+        detail = {"key": r.key, "bytes": r.size, "seq": r.seq}
+        self._limit(cls, f"rejected input on {r.key}", r.reason, detail, now)
+
+    def refused(self, cls: str, message: str, reason: str, detail: dict[str, Any], now: float) -> None:
+        """A valid input the lifecycle does not allow now: limited like a rejection, in its own class."""
+        self._limit(f"{cls} refused", message, reason, detail, now)
+
+    def _limit(self, cls: str, message: str, reason: str, detail: dict[str, Any], now: float) -> None:
         bucket = self._buckets.get(cls)
         if bucket is None:
             bucket = self._buckets[cls] = _Bucket(now)
         if bucket.take(now):
-            detail = {"key": r.key, "bytes": r.size, "seq": r.seq}
-            self.event("rejected", f"rejected input on {r.key}", reason=r.reason, detail=detail)
+            self.event("rejected", message, reason=reason, detail=detail)
             return
-        self._summed.setdefault(cls, Counter())[r.reason.split(":", 1)[0][:80]] += 1
+        self._summed.setdefault(cls, Counter())[reason.split(":", 1)[0][:80]] += 1
         self.rejections_summed += 1
 
     def estop(self, seq: int, state: str, now: float) -> None:

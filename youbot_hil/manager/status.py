@@ -119,6 +119,8 @@ def status(loop: ControlLoop) -> Status:
             "rejections_summed": loop.reporter.rejections_summed,
             "inbound_dropped": inputs.inbound.dropped,
             "inbound_ring_full": inputs.inbound.ring_full,
+            "events_dropped": loop.out.events_dropped,
+            "telemetry_dropped": loop.out.telemetry_dropped,
             "overruns": loop.stats.overruns,
             "skipped_periods": loop.stats.skipped,
             "frames_rx": frames[0],

@@ -1,7 +1,8 @@
 """Supervision: every path that must stop the robot, each with its limit from the configuration.
 
 Checked once per cycle against the hardware's Feedback: emergency messages, heartbeat loss (or a
-node leaving Operational), a node's feedback missing for N cycles in a row, a drive reporting
+node leaving Operational), a node's feedback missing for N cycles in a row (a hold, with zero
+velocity, after fewer: the robot does not move blind), a drive reporting
 Fault or a statusword that names no state, send errors for N cycles in a row, and a stale or
 missing pose (hold first, then fault). Each verdict carries a reason an operator can act on.
 Limits are configuration (supervision, canopen sections), never constants: tests on stalling VMs
@@ -33,6 +34,9 @@ class SupervisionConfig(Section):
         description="a node's TPDOs missing this many cycles in a row: fault (60: 300 ms at 200 Hz)",
     )
     pose_hold_s: float = Field(0.05, ge=0.0, description="stale pose: hold (zero velocity) after this long")
+    feedback_hold_cycles: int = Field(
+        10, ge=1, le=100_000, description="a node's feedback missing this many cycles in a row: hold (zero velocity)"
+    )
     pose_fault_s: float = Field(0.5, gt=0.0, description="stale pose: fault after this long")
     tx_error_cycles: int = Field(5, ge=1, le=100_000, description="consecutive cycles with send errors: fault")
     watchdog_late_periods: float = Field(
@@ -92,6 +96,7 @@ class Supervisor:
                 self.missing[i] = 0
             else:
                 self.missing[i] += 1
+                v.hold = v.hold or self.missing[i] >= self.cfg.feedback_hold_cycles  # moving blind: stop
                 if self.missing[i] > self.cfg.pdo_missing_cycles:
                     v.fault = v.fault or f"PDOs of node {nid} missing for {self.missing[i]} cycles"
         for i, nid in enumerate(DRIVE_NODE_IDS):
@@ -111,7 +116,7 @@ class Supervisor:
             if self.pose_stale_since is None:
                 self.pose_stale_since = now
             age = now - self.pose_stale_since
-            v.hold = age >= self.cfg.pose_hold_s
+            v.hold = v.hold or age >= self.cfg.pose_hold_s
             if age > self.cfg.pose_fault_s:
                 v.fault = (
                     v.fault

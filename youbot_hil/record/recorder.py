@@ -1,8 +1,8 @@
 """``youbot-hil record``: every Zenoh message under the robot's prefix and every CAN frame, into MCAP.
 
 A process of its own, so recording never takes time from the control loop, and one more
-participant everywhere: a Zenoh subscriber on ``youbot/<robot>/**`` (a RingChannel polled by
-this loop, never a Python callback) and its own python-can bus (on the socketcand hub it is one
+participant everywhere: a Zenoh subscriber on ``youbot/<robot>/**`` (into an inbox bounded in bytes,
+which counts what it must drop) and its own python-can bus (on the socketcand hub it is one
 more client and sees every frame). Each Zenoh key gets a channel with its wire model's schema;
 a payload that is not JSON or not its model is still kept, whole, on ``/invalid``; events also
 go to ``/log`` as foxglove.Log. log_time is when the recorder read the message (a wall clock
@@ -21,7 +21,9 @@ import json
 import platform
 import signal
 import sys
+import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from importlib import metadata as pkg_metadata
 from pathlib import Path
@@ -66,10 +68,13 @@ log = structlog.get_logger("youbot_hil.record")
 
 MAX_EXTRA_KEYS: Final = 256  #: keys without a wire model that get a channel of their own; the rest go to /invalid
 POLL_S: Final = 0.01  #: longest wait for a CAN frame before the Zenoh ring is drained again
-RING: Final = 8192  #: Zenoh samples held while the loop is busy (bounded: the oldest are dropped)
-FRAMES_PER_TURN: Final = 2000  #: CAN frames read in a row before the ring gets its turn
+INBOX_BYTES: Final = 4 << 20  #: bytes held while the loop is busy; past it samples are dropped and counted
+ITEM_OVERHEAD: Final = 256  #: what a held sample costs besides its payload (key, encoding, Python objects)
+FRAMES_PER_TURN: Final = 2000  #: CAN frames read in a row before the Zenoh samples get their turn
+SAMPLES_PER_TURN: Final = 5000  #: Zenoh samples written in a row before the CAN frames get their turn
 MAX_STAMP_S: Final = 1e10  #: a stamp beyond this (year 2286) is not a wall-clock time
-STOP_DRAIN_S: Final = 0.2  #: after a stop request, how long to go on writing what keeps coming
+STOP_DRAIN_S: Final = 0.2  #: after a stop request, how long to go on writing what keeps coming...
+STOP_QUIET_S: Final = 0.05  #: ... unless nothing came for this long
 DEAD_SPINS: Final = 50  #: empty waits in a row spent on the CPU: the bus connection is gone
 REOPEN_S: Final = 1.0  #: how often to try a lost bus again
 
@@ -305,8 +310,52 @@ def _record(opts: RecordOptions, keys: Keys, session: zenoh.Session, stop: StopR
         publisher.undeclare()
 
 
+class Inbox:
+    """Zenoh samples waiting for the recorder's loop, bounded in bytes, with the drops counted.
+
+    Filled by a callback on Zenoh's thread, which the daemon's loop avoids (it would take the GIL at
+    the sender's pace) but the recorder can afford: it keeps no deadline, and only a callback can
+    bound the bytes held (a RingChannel counts samples, and a sender can make each one 128 KiB)
+    and count exactly what it had to drop.
+    """
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max_bytes
+        self._q: deque[tuple[str, bytes, str, bool]] = deque()
+        self._lock = threading.Lock()
+        self.bytes = 0
+        self.dropped = 0  #: samples refused because the inbox was full
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        """On Zenoh's thread: keep the sample if it fits."""
+        size = len(sample.payload) + ITEM_OVERHEAD
+        with self._lock:
+            if self.bytes + size > self.max_bytes:
+                self.dropped += 1
+                return
+            self.bytes += size
+        item = (
+            str(sample.key_expr),
+            sample.payload.to_bytes(),
+            str(sample.encoding),
+            sample.kind == zenoh.SampleKind.PUT,
+        )
+        self._q.append(item)
+
+    def pop(self) -> tuple[str, bytes, str, bool] | None:
+        """The oldest sample, or None."""
+        try:
+            item = self._q.popleft()
+        except IndexError:
+            return None
+        with self._lock:
+            self.bytes -= len(item[1]) + ITEM_OVERHEAD
+        return item
+
+
 def _record_to(opts: RecordOptions, keys: Keys, session: zenoh.Session, stop: StopRequest, events: EventLog) -> int:
-    sub = session.declare_subscriber(f"{keys.root}/**", zenoh.handlers.RingChannel(RING))
+    inbox = Inbox(INBOX_BYTES)
+    sub = session.declare_subscriber(f"{keys.root}/**", inbox)
     status = session.declare_queryable(status_key(keys), zenoh.handlers.RingChannel(16))
     try:
         sink = McapSink(
@@ -327,16 +376,17 @@ def _record_to(opts: RecordOptions, keys: Keys, session: zenoh.Session, stop: St
                 sink.close({"error": f"CAN bus {opts.can}: {err}"})
                 return _fail(events, f"cannot open the CAN bus {opts.can}", err)
         recorder = Recorder(sink, keys, opts.can, opts.config.zenoh.max_message_bytes)
-        loop = RecorderLoop(recorder, sink, sub, status, bus, events, opts)
+        loop = RecorderLoop(recorder, sink, inbox, status, bus, events, opts)
         events.put("info", f"recording to {sink.path}", detail={"file": str(sink.path)})
         log.info("recording", file=str(sink.path), robot=opts.robot, zenoh=opts.connect, can=opts.can)
         loop.run(stop)
-        sink.close(loop.rec.stats())
+        sink.close({**loop.rec.stats(), "dropped": str(inbox.dropped)})
     except RecordingError as err:
         sink.abandon()
         hint = f"youbot-hil mcap recover {err.path} FIXED.mcap restores it up to its last closed chunk"
         return _fail(events, "cannot write the recording", err, file=str(err.path), hint=hint)
     finally:
+        sub.undeclare()  # no callback after this
         if bus is not None:
             bus.shutdown()
     events.put("info", "recording stopped", detail={"files": [str(p) for p in sink.files], "messages": sink.total})
@@ -351,7 +401,7 @@ class RecorderLoop:
         self,
         rec: Recorder,
         sink: McapSink,
-        sub: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]],
+        inbox: Inbox,
         status: zenoh.Queryable[zenoh.handlers.Handler[zenoh.Query]],
         bus: can.BusABC | None,
         events: EventLog,
@@ -359,8 +409,10 @@ class RecorderLoop:
     ) -> None:
         self.rec = rec
         self._sink = sink
-        self._sub = sub
+        self._inbox = inbox
         self._status = status
+        self._dropped_reported = 0
+        self._dropped_at = 0.0
         self._bus = bus
         self._events = events
         self._opts = opts
@@ -369,11 +421,13 @@ class RecorderLoop:
         self._reopen_at = 0.0
 
     def run(self, stop: StopRequest) -> None:
-        """Until a stop request, then for at most STOP_DRAIN_S more, to write what already arrived."""
+        """Until a stop request, then for at most STOP_DRAIN_S more (until STOP_QUIET_S without anything
+        new), to write what already arrived."""
         chunk_ns = int(self._opts.chunk_s * 1e9)
         next_flush = time.monotonic_ns() + chunk_ns
         busy = False
         drain_until: float | None = None
+        last_got = time.monotonic()
         while True:
             if stop.requested and drain_until is None:
                 drain_until = time.monotonic() + STOP_DRAIN_S
@@ -386,7 +440,12 @@ class RecorderLoop:
                 next_flush = time.monotonic_ns() + chunk_ns
                 if self._sink.index != index:  # no event: it would be recorded, and split the file again
                     log.info("recording split", file=str(self._sink.path), part=self._sink.index)
-            if drain_until is not None and (not busy or time.monotonic() > drain_until):
+            now = time.monotonic()
+            if busy:
+                last_got = now
+            elif drain_until is not None:
+                time.sleep(0.005)  # the last samples are delivered by Zenoh's thread
+            if drain_until is not None and (now - last_got > STOP_QUIET_S or now > drain_until):
                 return
 
     def _frames(self, wait_s: float) -> int:
@@ -438,11 +497,20 @@ class RecorderLoop:
 
     def _samples(self) -> int:
         n = 0
-        put, now = zenoh.SampleKind.PUT, self._clock.now_ns
-        while (sample := self._sub.try_recv()) is not None:
+        now = self._clock.now_ns
+        while n < SAMPLES_PER_TURN and (item := self._inbox.pop()) is not None:
             n += 1
-            key, payload, encoding = str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding)
-            self.rec.sample(key, payload, encoding, sample.kind == put, now())
+            key, payload, encoding, put = item
+            self.rec.sample(key, payload, encoding, put, now())
+        dropped = self._inbox.dropped
+        if dropped > self._dropped_reported and time.monotonic() - self._dropped_at >= 1.0:
+            self._events.put(
+                "warning",
+                f"{dropped - self._dropped_reported} Zenoh samples not recorded: the recorder's inbox was full",
+                reason="inbox full",
+                detail={"dropped": dropped, "inbox_bytes": self._inbox.max_bytes},
+            )
+            self._dropped_reported, self._dropped_at = dropped, time.monotonic()
         return n
 
     def _answer_status(self) -> None:
@@ -463,6 +531,7 @@ class RecorderLoop:
             messages=sink.total,
             flushed=sink.flushed,
             by_topic={**rec.by_topic, CAN_TOPIC: rec.can_frames},
+            dropped=self._inbox.dropped,
             can_lag_max_s=rec.can_lag_max_s,
         )
         return status.model_dump_json().encode()

@@ -283,3 +283,4 @@ class RecorderStatus(BaseModel):
     flushed: int = Field(description="messages of the current file in closed chunks (safe from a crash)")
     by_topic: dict[str, int]
     can_lag_max_s: float = Field(description="largest age of a CAN frame when the recorder read it")
+    dropped: int = Field(0, description="Zenoh samples not recorded: they came while the inbox was full")

@@ -18,10 +18,9 @@ import structlog
 
 from youbot_hil import __version__
 from youbot_hil.hardware.youbot_can import YoubotCanHardware
-from youbot_hil.infra import logs
+from youbot_hil.infra import logs, realtime
 from youbot_hil.infra.sdnotify import SdNotifier
 from youbot_hil.infra.zenoh_session import SessionError, open_session
-from youbot_hil.manager import realtime
 from youbot_hil.manager.loop import ControlLoop
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.system.config import ConfigError, load_daemon_config

@@ -127,6 +127,8 @@ def load_router_config(
         if multicast is None:
             notes.append("multicast scouting forced off (the file does not set scouting/multicast/enabled)")
         _set(cfg, "scouting/multicast/enabled", False)
+    if _get(cfg, "transport/shared_memory/enabled") is None:
+        _set(cfg, "transport/shared_memory/enabled", False)  # as every session of the system (infra.zenoh_session)
     if _get(cfg, "scouting/delay") is None:
         _set(cfg, "scouting/delay", 0)  # otherwise open() waits 500 ms for scouting answers
 

@@ -8,17 +8,22 @@ counted (a small command is still parsed, so that an estop in a flood acts). A p
 checked before it is copied out of Zenoh. Keys below setpoint/ and cmd/ are caught too, so a
 mistyped key is rejected with a reason instead of vanishing. A ring found full when drained may
 have dropped samples: Zenoh does not count them, so those cycles are counted instead.
-Outbound: telemetry is best-effort (congestion control DROP, so the loop never blocks), events
-and status replies are reliable and express. The encoding names the pydantic model of the payload.
+Outbound: telemetry is best-effort (congestion control DROP, with a short wait, so the loop never
+blocks), events are reliable and express and are put by a thread of their own (a reliable put waits
+for the slowest subscriber, which must never hold the loop), status replies are reliable. The
+encoding names the pydantic model of the payload.
 """
 
 from __future__ import annotations
 
+import threading
+import time
+from collections import deque
 from collections.abc import Callable
 
 import zenoh
 
-from youbot_hil.infra.events import event_publisher
+from youbot_hil.infra.events import LINGER_S, event_publisher
 from youbot_hil.infra.zenoh_session import json_encoding
 from youbot_hil.protocol.inbound import Rejection
 from youbot_hil.protocol.keys import Keys
@@ -26,6 +31,7 @@ from youbot_hil.protocol.messages import Command, Setpoint
 from youbot_hil.transport.admission import ESTOP_MAX_BYTES, Admission
 
 UNKNOWN_RING = 16
+OUT_QUEUE = 4096  #: puts waiting for the sender thread; more are dropped and counted (about 2 s of telemetry)
 Inbound = Command | Setpoint | Rejection
 
 
@@ -85,62 +91,135 @@ class ZenohInbound:
         self._subs = []
 
 
+_STATE, _ESTIMATOR, _TIMING, _EVENT = range(4)
+
+
 class ZenohOutbound:
-    """Telemetry, events, the status queryable and the liveliness token."""
+    """Telemetry, events, the status queryable and the liveliness token; threads do the puts.
+
+    The loop only appends to queues: a put into Zenoh can wait (a reliable one for the slowest
+    subscriber, a best-effort one for room in a congested queue, both for the transport's locks while
+    Zenoh routes a flood), and none of that may take time from the loop. Telemetry and status replies
+    go by one thread (replies first), events by another, since an event may wait for seconds on a
+    stuck subscriber. The threads start with the first put, after the loop has its real-time
+    policy, so they inherit it: a thread of lower priority holding the GIL would otherwise stall the
+    loop whenever the host preempts it.
+    """
 
     def __init__(self, session: zenoh.Session, keys: Keys) -> None:
         cc, pr = zenoh.CongestionControl, zenoh.Priority
-        self._state = session.declare_publisher(
-            keys.state, encoding=json_encoding("StateTelemetry"), congestion_control=cc.DROP, priority=pr.DATA
+        self._pubs = (
+            session.declare_publisher(
+                keys.state, encoding=json_encoding("StateTelemetry"), congestion_control=cc.DROP, priority=pr.DATA
+            ),
+            session.declare_publisher(
+                keys.estimator,
+                encoding=json_encoding("EstimatorTelemetry"),
+                congestion_control=cc.DROP,
+                priority=pr.DATA,
+            ),
+            session.declare_publisher(
+                keys.timing,
+                encoding=json_encoding("TimingTelemetry"),
+                congestion_control=cc.DROP,
+                priority=pr.DATA_LOW,
+            ),
+            event_publisher(session, keys.event),
         )
-        self._estimator = session.declare_publisher(
-            keys.estimator,
-            encoding=json_encoding("EstimatorTelemetry"),
-            congestion_control=cc.DROP,
-            priority=pr.DATA,
-        )
-        self._timing = session.declare_publisher(
-            keys.timing,
-            encoding=json_encoding("TimingTelemetry"),
-            congestion_control=cc.DROP,
-            priority=pr.DATA_LOW,
-        )
-        self._event = event_publisher(session, keys.event)
         self._status = session.declare_queryable(keys.status, zenoh.handlers.RingChannel(16))
         self._status_encoding = json_encoding("Status")
         self._token = session.liveliness().declare_token(keys.alive)
+        self._queue: deque[tuple[int, bytes]] = deque()  # telemetry
+        self._replies: deque[tuple[zenoh.Query, bytes]] = deque()
+        self._events: deque[tuple[int, bytes]] = deque()
+        self._wake = threading.Event()
+        self._wake_events = threading.Event()
+        self._closing = False
+        self._sender: threading.Thread | None = None
+        self._event_sender: threading.Thread | None = None
+        self.events_dropped = 0  #: events not sent: the queue was full (a subscriber stuck for seconds)
+        self.telemetry_dropped = 0  #: telemetry samples not sent: the queue was full
+
+    def _put(self, kind: int, payload: bytes) -> None:
+        if len(self._queue) >= OUT_QUEUE:
+            self.telemetry_dropped += 1
+            return
+        self._queue.append((kind, payload))
+        self._put_wake()
 
     def state(self, payload: bytes) -> None:
         """…/telemetry/state."""
-        self._state.put(payload)
+        self._put(_STATE, payload)
 
     def estimator(self, payload: bytes) -> None:
         """…/telemetry/estimator."""
-        self._estimator.put(payload)
+        self._put(_ESTIMATOR, payload)
 
     def timing(self, payload: bytes) -> None:
         """…/telemetry/timing."""
-        self._timing.put(payload)
+        self._put(_TIMING, payload)
 
     def event(self, payload: bytes) -> None:
-        """…/event."""
-        self._event.put(payload)
+        """…/event, by a thread of its own: a reliable put waits for the slowest subscriber."""
+        if len(self._events) >= OUT_QUEUE:
+            self.events_dropped += 1
+            return
+        self._events.append((_EVENT, payload))
+        if self._event_sender is None:
+            self._event_sender = threading.Thread(
+                target=self._send, args=(self._events, self._wake_events), name="zenoh-events", daemon=True
+            )
+            self._event_sender.start()
+        self._wake_events.set()
+
+    def _send(self, queue: deque[tuple[int, bytes]], wake: threading.Event) -> None:
+        """A sender thread: its queue's puts (and status replies first, for the telemetry thread), in
+        order, until closed and drained."""
+        pubs, replies, encoding = self._pubs, self._replies if queue is self._queue else None, self._status_encoding
+        while True:
+            wake.wait()
+            wake.clear()
+            while replies or queue:
+                while replies:
+                    query, data = replies.popleft()
+                    with query:
+                        query.reply(query.key_expr, data, encoding=encoding)
+                if queue:
+                    kind, payload = queue.popleft()
+                    pubs[kind].put(payload)
+            if self._closing:
+                return
 
     def answer_status(self, payload: Callable[[], bytes]) -> int:
-        """Reply to every pending status query with payload() (built once, if any query is pending)."""
+        """Hand every pending status query its answer, payload() (built once, if any query is pending)."""
         n = 0
         data: bytes | None = None
         while (query := self._status.try_recv()) is not None:
             if data is None:
                 data = payload()
-            with query:
-                query.reply(query.key_expr, data, encoding=self._status_encoding)
+            self._replies.append((query, data))
             n += 1
+        if n:
+            self._put_wake()
         return n
 
+    def _put_wake(self) -> None:
+        if self._sender is None:
+            self._sender = threading.Thread(
+                target=self._send, args=(self._queue, self._wake), name="zenoh-out", daemon=True
+            )
+            self._sender.start()
+        self._wake.set()
+
     def close(self) -> None:
-        """Undeclare everything (the token first: the robot is gone)."""
+        """Send what is queued, then undeclare everything (the token first: the robot is gone)."""
+        self._closing = True
+        for wake, thread in ((self._wake, self._sender), (self._wake_events, self._event_sender)):
+            wake.set()
+            if thread is not None:
+                thread.join(LINGER_S + 2.0)
+        time.sleep(LINGER_S)  # the last event leaves before the session closes
         self._token.undeclare()
         self._status.undeclare()
-        for pub in (self._event, self._timing, self._estimator, self._state):
+        for pub in reversed(self._pubs):
             pub.undeclare()

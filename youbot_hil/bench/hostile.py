@@ -1,0 +1,179 @@
+"""``youbot-hil bench hostile``: a hostile sender at full speed against an active robot, against a quiet run.
+
+Two runs of the whole stack (emulator, daemon, recorder) holding an active robot for the same
+time, the second under the hostile sender's flood (every payload class and hypothesis-fuzzed
+ones, no estop: the robot is to stay active). In both, a probe client asks for the status every
+50 ms, and the timing floor (bench.floor) sleeps beside the daemon, to show what the platform
+itself does to a periodic process under that load. The daemon and the emulator run SCHED_FIFO,
+as the daemon is deployed and as drives are never starved; the sender runs niced, as on another
+machine. Reported per run: processes alive, the largest motion of the end effector (nothing
+accepted asks it to move: the flood's hold setpoints say stay), RSS growth of every process,
+status round trips in periods (p50, p99), skipped periods, the floor's; and the ratio of the
+attack's skipped periods to the quiet run's. Goal: 0 crashes, 0 mm of motion, the daemon's RSS growth < 10 MB and no
+process growing by 10 MB once its buffers have filled (the recorder's inbox and MCAP chunk fill in
+the first seconds of a flood), status p99 within 3 periods, skipped periods at most 2x the quiet
+run's (+ 2 for a run that skipped none).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from youbot_hil.bench.floor import Beside
+from youbot_hil.evaluation.topology import YOUBOT_HIL, Topology, wait_until
+from youbot_hil.infra import procfs, realtime
+from youbot_hil.tools.client import ToolClient
+
+SENDER = Path(__file__).with_name("hostile_sender.py")
+SETTLE_S = 5.0  #: into the attack, when the buffers have filled: growth after it is what a leak would show
+MOTION_MM = 1.0  #: what the pose noise and the hold's own corrections reach; more is motion
+RSS_MB = 10.0
+
+
+def probe(endpoint: str, robot: str, seconds: float, out: Path) -> None:
+    """A process of its own: status round trips (s), one every 50 ms, for seconds. It runs SCHED_FIFO
+    below the daemon and the emulator, so it stands for an operator's station elsewhere rather than
+    for one more process that the flood starves on this machine."""
+    realtime.apply(True, 50, False, None)
+    rtt: list[float] = []
+    with ToolClient(robot, [endpoint], timeout_s=2.0) as tool:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            t0 = time.monotonic()
+            for reply in tool.session.get(tool.keys.status, timeout=2.0):
+                if reply.ok is not None:
+                    rtt.append(time.monotonic() - t0)
+                    break
+            time.sleep(0.05)
+    out.write_text(json.dumps(rtt))
+
+
+def one_run(seconds: float, attack: bool, workdir: Path) -> dict[str, Any]:
+    """One run, quiet or under attack."""
+    quiet = {"logging": {"level": "warning", "format": "json"}}
+    # the daemon as deployed: its loop thread SCHED_FIFO (the unit grants it), so a flood it has to
+    # route and parse competes with its Zenoh threads, not with its loop
+    # and the emulator just below it: it stands for drives, which the host's load never starves
+    sim = {"sched_fifo": True, **quiet}
+    topo = Topology(workdir, "hostile", None, {"loop": {"sched_fifo": True, "mlockall": True}, **quiet}, sim)
+    period = 1.0 / 200.0
+    out: dict[str, Any] = {"attack": attack, "seconds": seconds}
+    try:
+        topo.start_sim()
+        topo.start_daemon()
+        topo.start_recorder(workdir / "run.mcap")
+        with ToolClient("hostile", [topo.z_daemon], timeout_s=5.0) as tool:
+            wait_until(lambda: tool.status_field("lifecycle") == "inactive", 60, "the daemon inactive")
+            tool.command("activate")
+            wait_until(lambda: tool.status_field("phase") == "tracking", 60, "tracking")
+            time.sleep(1.0)
+            states = tool.session.declare_subscriber(tool.keys.state, zenoh.handlers.RingChannel(1 << 20))
+            before = tool.status()
+            procs = {p.name: p for p in topo.procs}
+            rss0 = {n: procfs.sample(p.pid) for n, p in procs.items()}
+            floor = Beside(200.0, seconds, workdir / "floor.json", fifo=True)
+            rtt_file = workdir / "rtt.json"
+            prober = multiprocessing.get_context("spawn").Process(
+                target=probe, args=(topo.z_daemon, "hostile", seconds + 1.0, rtt_file)
+            )
+            prober.start()
+            sent: dict[str, Any] = {}
+            sender: subprocess.Popen[bytes] | None = None
+            result = workdir / "sender.json"
+            if attack:
+                schemas = workdir / "schemas.json"
+                schemas.write_bytes(subprocess.run([*YOUBOT_HIL, "schema"], capture_output=True, check=True).stdout)
+                argv = [sys.executable, str(SENDER), "--connect", topo.z_daemon, "--robot", "hostile"]
+                # niced: the sender stands for another machine on the network, not for a process that
+                # takes one of this machine's two cores from the robot's own
+                args = ["--schemas", str(schemas), "--fuzz", "200", "--flood", str(seconds), "--out", str(result)]
+                sender = subprocess.Popen(["nice", "-n", "19", *argv, *args])
+            time.sleep(min(SETTLE_S, seconds / 2))
+            rss_settled = {n: procfs.sample(p.pid) for n, p in procs.items()}
+            if sender is not None:
+                sender.wait(seconds + 300)
+                sent = json.loads(result.read_text())
+            else:
+                time.sleep(seconds - min(SETTLE_S, seconds / 2))
+            time.sleep(1.5)
+            prober.join(30)
+            rtt = json.loads(rtt_file.read_text())
+            fl = floor.result()
+            after = tool.status()
+            rss1 = {n: procfs.sample(p.pid) for n, p in procs.items()}
+            chis = []
+            while (s := states.try_recv()) is not None:
+                doc = json.loads(s.payload.to_bytes())
+                if doc["lifecycle"] == "active":
+                    chis.append(doc["chi"])
+            states.undeclare()
+        alive = {n: p.alive() for n, p in procs.items()}
+    finally:
+        topo.stop_all()
+    rt = np.asarray(rtt) / period
+    chi = np.asarray(chis)
+    out.update(
+        {
+            "alive": alive,
+            "crashes": sum(not a for a in alive.values()),
+            "lifecycle_after": after["lifecycle"],
+            "motion_mm": float(np.max(np.linalg.norm(chi - chi[0], axis=1)) * 1e3) if len(chi) else math.nan,
+            "rss_growth_mb": {n: _growth(rss0[n], rss1[n]) for n in procs},
+            "rss_growth_after_settling_mb": {n: _growth(rss_settled[n], rss1[n]) for n in procs},
+            "status_rtt_p50_periods": float(np.percentile(rt, 50)) if len(rt) else math.nan,
+            "status_rtt_p99_periods": float(np.percentile(rt, 99)) if len(rt) else math.nan,
+            "status_answers": len(rt),
+            "skipped_periods": after["counters"]["skipped_periods"] - before["counters"]["skipped_periods"],
+            "floor_skipped_periods": fl["skipped_periods"],
+            "rejected": after["counters"]["rejected"] - before["counters"]["rejected"],
+            "inbound_dropped": after["counters"]["inbound_dropped"] - before["counters"]["inbound_dropped"],
+            "sent": sent.get("sent", 0),
+        }
+    )
+    return out
+
+
+def _own(run: dict[str, Any]) -> int:
+    return max(0, int(run["skipped_periods"]) - int(run["floor_skipped_periods"]))
+
+
+def _growth(a: procfs.Sample | None, b: procfs.Sample | None) -> float | None:
+    return b.rss_mb - a.rss_mb if a is not None and b is not None else None
+
+
+def run(seconds: float = 60.0, workdir: Path | None = None) -> dict[str, Any]:
+    """The quiet run, then the attacked one; the goals."""
+    root = Path(workdir or tempfile.mkdtemp(prefix="bench-hostile-"))
+    quiet = one_run(seconds, False, root / "quiet")
+    attacked = one_run(seconds, True, root / "attack")
+    growth = [v for v in attacked["rss_growth_after_settling_mb"].values() if v is not None]
+    daemon = attacked["rss_growth_mb"].get("daemon")
+    goals = {
+        "no process crashed": attacked["crashes"] == 0 and attacked["lifecycle_after"] == "active",
+        f"motion under {MOTION_MM:g} mm": attacked["motion_mm"] < MOTION_MM,
+        f"daemon RSS growth under {RSS_MB:g} MB": daemon is not None and daemon < RSS_MB,
+        f"no process grows by {RSS_MB:g} MB once its buffers are full": bool(growth) and max(growth) < RSS_MB,
+        "status p99 within 3 periods": attacked["status_rtt_p99_periods"] <= 3.0,
+        # the daemon's own share: periods it skipped beyond those the floor beside it skipped
+        "skipped periods at most 2x the quiet run": _own(attacked) <= 2 * _own(quiet) + 2,
+    }
+    return {
+        "benchmark": "hostile",
+        "seconds": seconds,
+        "quiet": quiet,
+        "attack": attacked,
+        "skipped_ratio": attacked["skipped_periods"] / max(quiet["skipped_periods"], 1),
+        "goals": goals,
+        "pass": all(goals.values()),
+    }
