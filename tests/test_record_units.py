@@ -10,14 +10,15 @@ from pathlib import Path
 from typing import Any
 
 import can
+import jsonschema
 import pytest
 import zenoh
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
 from youbot_hil.infra.settings import DATA_DIR as CONFIG_DIR
 from youbot_hil.infra.zenoh_session import ZenohConfig, build_config
 from youbot_hil.protocol.keys import Keys
-from youbot_hil.protocol.messages import Event, schemas
+from youbot_hil.protocol.messages import EstimatorTelemetry, Event, Setpoint, schemas
 from youbot_hil.record.export import candump_line
 from youbot_hil.record.reader import Recording, RecordingFormatError
 from youbot_hil.record.recorder import Recorder, RecorderEvents, RecorderLoop, RecordOptions, StopRequest, status_key
@@ -91,8 +92,30 @@ def test_every_channel_schema_is_one_foxglove_reads() -> None:
     foxglove_parse(FOXGLOVE_LOG_SCHEMA)
     foxglove_parse(ANY_JSON_SCHEMA)
     est = json.loads(model_schema(models_by_key(Keys("r"))[Keys("r").estimator]))
-    assert "J" not in est["properties"] and est["additionalProperties"] is True  # a matrix: allowed, undescribed
-    assert est["properties"]["hk_eig"]["items"] == {"type": "number"}
+    assert "J" not in est["properties"]  # a matrix: Foxglove has no form for it...
+    assert est["allOf"][0]["properties"]["J"]["prefixItems"][0]["type"] == "array"  # ...the exact schema has
+    # nullable items: a float64 array for Foxglove, whose items keyword covers no position of the tuple
+    assert est["properties"]["hk_eig"] == {"type": "array", "prefixItems": [{}, {}], "items": {"type": "number"}}
+    ev = json.loads(model_schema(Event))
+    assert "reason" not in ev["properties"] and ev["allOf"][0]["properties"]["reason"]["anyOf"][1] == {"type": "null"}
+
+
+def test_stored_schemas_accept_exactly_what_the_models_accept() -> None:
+    est = json.loads(model_schema(EstimatorTelemetry))
+    ok = {"k": 1, "t": 0.0, "stamp": 1.0, "estimator": "stkf", "J": [[0.0] * 8] * 3, "lam": 1.0, "trace_p": 1.0}
+    ok |= {"innovation": [0.0, 0.0, 0.0], "hk_eig": [None, 1.5], "frozen": False}
+    EstimatorTelemetry.model_validate(ok)
+    jsonschema.validate(ok, est)
+    for bad in ({"hk_eig": [None, "x"]}, {"J": [[0.0] * 7] * 3}, {"extra": 1}, {"hk_eig": [1.0, 1.0, 1.0]}):
+        with pytest.raises(ValidationError):
+            EstimatorTelemetry.model_validate(ok | bad)
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(ok | bad, est)
+    sp = json.loads(model_schema(Setpoint))
+    for target in ({"kind": "pose", "position": [0.1, 0.0, 0.5]}, {"kind": "hold"}, {"kind": "circle", "laps": 1}):
+        jsonschema.validate({"seq": 1, "target": target}, sp)  # every alternative of the union, not the first
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({"seq": 1, "target": {"kind": "pose"}}, sp)
 
 
 def test_a_union_foxglove_cannot_describe_is_refused() -> None:

@@ -138,51 +138,89 @@ def models_by_key(keys: Keys) -> dict[str, type[BaseModel]]:
     }
 
 
-_DROPPED: Final = frozenset({"$defs", "$ref", "anyOf", "oneOf", "discriminator", "prefixItems"})
+#: the JSON Schema dialect of pydantic's schemas, and so of every channel's (prefixItems, $defs)
+JSON_SCHEMA_DIALECT: Final = "https://json-schema.org/draft/2020-12/schema"
+#: what a view of a field is made of: Foxglove's parser reads nothing else
+_SCALARS: Final = frozenset({"string", "number", "integer", "boolean"})
 
 
 def foxglove_schema(schema: dict[str, Any]) -> dict[str, Any]:
-    """schema in the JSON Schema subset Foxglove's parser reads: local ``$ref`` inlined, nullable
-    fields as their type, tuples as arrays of their first item's type, unions of objects merged,
-    matrices (arrays of arrays, which Foxglove cannot describe) left out of ``properties`` and
-    allowed as additional properties. Field names and types are the model's; what it leaves out
-    is nullability and the exact shape of unions and matrices."""
+    """A model's JSON schema as a channel schema that Foxglove parses and a validator checks exactly.
+
+    Foxglove's parser (parseJsonSchema of @mcap/support) reads ``type``, ``properties``, ``items``
+    and ``contentEncoding``, one type per field, and refuses the whole channel on anything else it
+    meets there: ``"type": ["number", "null"]``, ``"type": "null"``, a field without a type, an array
+    of arrays. A validator applies every keyword. So the schema is two in one (JSON Schema 2020-12):
+
+    - at the top, Foxglove's view: names and types only, loose enough to accept every valid message.
+      A field it has no form for is left out of the view (still in every message, undescribed): a
+      nullable one, a matrix, one of any type. A union of objects is merged (the fields the
+      alternatives agree on), a tuple is an array of its items' type (with nullable items, ``items``
+      covers no position: ``prefixItems`` of ``{}`` come first);
+    - under ``allOf``, the model's own schema (its ``$defs`` at the top), exact: nullability, ranges,
+      tuples, unions, matrices. Foxglove does not read it.
+
+    A union of different types is refused (Foxglove could not show it): give the field one type.
+    """
     defs: dict[str, Any] = schema.get("$defs", {})
 
-    def norm(node: dict[str, Any]) -> dict[str, Any]:
-        rest = {k: v for k, v in node.items() if k not in _DROPPED}
+    def resolve(node: dict[str, Any]) -> dict[str, Any]:
         ref = node.get("$ref")
-        if isinstance(ref, str):
-            return norm({**defs[ref.rsplit("/", 1)[-1]], **rest})
+        if not isinstance(ref, str):
+            return node
+        return resolve({**defs[ref.rsplit("/", 1)[-1]], **{k: v for k, v in node.items() if k != "$ref"}})
+
+    def view(node: dict[str, Any]) -> tuple[dict[str, Any] | None, bool]:
+        """(Foxglove's view of node without its null alternative, or None; whether node allows null)."""
+        node = resolve(node)
         alternatives = node.get("anyOf", node.get("oneOf"))
         if alternatives is not None:
-            if all(isinstance(a.get("const"), int) for a in alternatives):
-                return {**rest, "oneOf": alternatives}  # an enumeration, which Foxglove reads as is
-            alts = [norm(a) for a in alternatives if a.get("type") != "null"]
-            if len(alts) == 1:
-                return {**alts[0], **rest}
-            if not all(a.get("type") == "object" for a in alts):
-                raise ValueError(f"no Foxglove form for a union of {[a.get('type') for a in alts]}")
+            alts = [resolve(a) for a in alternatives]
+            rest = [a for a in alts if a.get("type") != "null"]
+            nullable = len(rest) < len(alts)
+            if len(rest) == 1:
+                return view(rest[0])[0], nullable
+            if not all(a.get("type") == "object" for a in rest):
+                raise ValueError(f"no Foxglove form for a union of {[a.get('type') for a in rest]}")
             merged: dict[str, Any] = {}
-            for a in alts:
-                for name, prop in a["properties"].items():
-                    merged.setdefault(name, prop)
-            return {**rest, "type": "object", "properties": merged}
-        if rest.get("type") == "object":
-            props = {name: norm(p) for name, p in node.get("properties", {}).items()}
-            rest["properties"] = {name: p for name, p in props.items() if not _matrix(p)}
-            if len(rest["properties"]) < len(props):
-                rest["additionalProperties"] = True  # a matrix is still allowed, just not described
-        elif rest.get("type") == "array":
-            prefix = node.get("prefixItems")
-            rest["items"] = norm(prefix[0] if prefix else node.get("items", {}))
-        return rest
+            dropped: set[str] = set()
+            for a in rest:
+                for name, prop in (view(a)[0] or {}).get("properties", {}).items():
+                    if merged.setdefault(name, prop) != prop:
+                        dropped.add(name)  # the alternatives disagree: no view accepts both
+            props = {name: prop for name, prop in merged.items() if name not in dropped}
+            return {"type": "object", "properties": props}, nullable
+        kind = node.get("type")
+        if kind == "object":
+            props = {}
+            for name, prop in node.get("properties", {}).items():
+                v, nullable = view(prop)
+                if v is not None and not nullable:
+                    props[name] = v
+            return {"type": "object", "properties": props}, False
+        if kind == "array":
+            prefix: list[dict[str, Any]] = node.get("prefixItems", [])
+            extra = node.get("items")
+            items = [view(i) for i in [*prefix, *([extra] if isinstance(extra, dict) else [])]]
+            first = items[0][0] if items else None
+            if first is None or first["type"] == "array" or any(v != first for v, _ in items):
+                return None, False  # a matrix, an array of anything, or a tuple of different types
+            if not any(nullable for _, nullable in items):
+                return {"type": "array", "items": first}, False
+            if len(items) > len(prefix):
+                return None, False  # a list of nullable items: items would have to cover them
+            return {"type": "array", "prefixItems": [{} for _ in prefix], "items": first}, False
+        if kind in _SCALARS:
+            encoding = node.get("contentEncoding")
+            return {"type": kind, **({"contentEncoding": encoding} if encoding else {})}, False
+        return None, False
 
-    return norm(schema)
-
-
-def _matrix(node: dict[str, Any]) -> bool:
-    return node.get("type") == "array" and node.get("items", {}).get("type") == "array"
+    top, _ = view(schema)
+    if top is None or top["type"] != "object":
+        raise ValueError("a channel's schema must describe an object")
+    notes: dict[str, Any] = {k: schema[k] for k in ("title", "description") if k in schema}
+    exact = {k: v for k, v in schema.items() if k != "$defs"}
+    return {"$schema": JSON_SCHEMA_DIALECT, **notes, **top, **({"$defs": defs} if defs else {}), "allOf": [exact]}
 
 
 def model_schema(model: type[BaseModel]) -> bytes:
