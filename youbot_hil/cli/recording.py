@@ -159,15 +159,35 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from youbot_hil.record.export import export_candump
+    from youbot_hil.record.export import FORMATS, SUFFIXES, export_can, format_of
     from youbot_hil.record.reader import RecordingFormatError
 
+    def usage(problem: str) -> int:
+        print(f"youbot-hil export: {problem}", file=sys.stderr)
+        return 2
+
+    fmt: str | None
+    if args.candump is not None:
+        if args.output is not None or args.format not in (None, "candump"):
+            return usage("--candump FILE is --format candump -o FILE: give one or the other")
+        fmt, out = "candump", Path(args.candump)
+    elif args.output is None:
+        return usage("nowhere to write: give -o FILE (or --candump FILE)")
+    else:
+        out = Path(args.output)
+        fmt = args.format or format_of(out)
+        if fmt is None:
+            known = ", ".join(f"{s} ({f})" for s, f in SUFFIXES.items())
+            return usage(f"which format is {out.name}? give --format ({', '.join(FORMATS)}) or a suffix: {known}")
+        if fmt not in FORMATS:
+            return usage(f"--format {fmt!r}: not one of {', '.join(FORMATS)}")
     try:
-        n = export_candump(Path(args.file), Path(args.candump), args.interface)
+        done = export_can(Path(args.file), out, fmt, args.interface)
     except (OSError, RecordingFormatError) as err:
         print(f"youbot-hil export: {err}", file=sys.stderr)
         return 1
-    print(f"{args.candump}: {n} frames")
+    note = f" ({done.left_out} frames {fmt} cannot hold left out)" if done.left_out else ""
+    print(f"{out}: {done.frames} frames, {fmt}{note}")
     return 0
 
 
@@ -226,8 +246,14 @@ def register(sub: Any) -> None:
     rp.add_argument("--include-commands", action="store_true", help="also replay setpoint, cmd and sim/fault")
     rp.set_defaults(func=_replay)
 
-    e = sub.add_parser("export", help="export a recording's CAN frames")
+    e = sub.add_parser("export", help="a recording's CAN frames as a candump, ASC, BLF, TRC or CSV log")
     e.add_argument("file")
-    e.add_argument("--candump", required=True, help="candump -L log file to write")
-    e.add_argument("--interface", default="can0", help="interface name on each line")
+    e.add_argument("-o", "--output", default=None, help="the log file to write")
+    e.add_argument(
+        "--format",
+        default=None,
+        help="candump, asc, blf, trc or csv (default: from the suffix of -o: .log candump -L, .asc, .blf, .trc, .csv)",
+    )
+    e.add_argument("--candump", default=None, metavar="FILE", help="the same as --format candump -o FILE")
+    e.add_argument("--interface", default="can0", help="candump: the interface name on each line")
     e.set_defaults(func=_export)

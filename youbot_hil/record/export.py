@@ -1,22 +1,64 @@
-"""``youbot-hil export --candump``: a recording's CAN frames as a ``candump -L`` log.
+"""``youbot-hil export``: a recording's CAN frames as a log file that CAN tools read.
 
-One line per frame, ``(SECONDS.MICROSECONDS) INTERFACE ID#DATA``, exactly as can-utils' candump
-writes it (3 hex digits for a standard identifier, 8 for an extended one, ``R`` and the length
-for a remote frame, ``##`` and the flags for CAN FD), so can-utils (canplayer, log2asc) and
-python-can's LogReader read it. The time is the bus timestamp.
+Five formats: ``candump`` (can-utils' ``candump -L``: canplayer, log2asc), ``asc`` and ``blf``
+(Vector), ``trc`` (PEAK) and ``csv`` (python-can's). ASC, BLF, TRC and CSV are written by
+python-can's own writers (``can.io``), so they are what python-can, and the tools it is tested
+against, read back. The candump log is written here line by line, exactly as candump -L prints a
+frame (3 hex digits for a standard identifier, 8 for an extended one, ``R`` and the length for a
+remote frame, ``##`` and the flags for CAN FD, seconds padded to 10 digits): python-can's
+CanutilsLogWriter drops a remote frame's length. Each frame keeps its bus timestamp (the time the
+recorder read it when the bus gave none).
+
+What a format cannot hold is left out and counted: python-can's TRC writer takes no remote, error
+or CAN FD frames, and CSV has no CAN FD flags. ASC keeps an error frame without its identifier and
+data, and stores times from a start given in milliseconds: times between frames are exact to the
+microsecond, their sum to the millisecond.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
+import can
+
 from youbot_hil.record.reader import Recording
-from youbot_hil.record.schemas import CAN_TOPIC
+from youbot_hil.record.schemas import CAN_TOPIC, can_message
 
 CAN_ERR_FLAG: Final = 0x20000000
 CANFD_BRS: Final = 0x01
 CANFD_ESI: Final = 0x02
+
+#: python-can's writer of each format but candump
+_WRITERS: Final[dict[str, Callable[[Path], can.io.generic.MessageWriter]]] = {
+    "asc": can.ASCWriter,
+    "blf": can.BLFWriter,
+    "trc": can.TRCWriter,
+    "csv": can.CSVWriter,
+}
+FORMATS: Final = ("candump", *_WRITERS)
+#: the format of an output file by its suffix (the suffixes python-can's LogReader knows them by)
+SUFFIXES: Final = {".log": "candump", ".asc": "asc", ".blf": "blf", ".trc": "trc", ".csv": "csv"}
+#: the frames a format cannot hold
+_LEFT_OUT: Final[dict[str, Callable[[can.Message], bool]]] = {
+    "trc": lambda m: m.is_remote_frame or m.is_error_frame or m.is_fd,
+    "csv": lambda m: m.is_fd,
+}
+
+
+@dataclass(frozen=True)
+class Exported:
+    """What an export wrote."""
+
+    frames: int  #: frames written
+    left_out: int  #: frames the format cannot hold
+
+
+def format_of(out: Path) -> str | None:
+    """The format an output file's suffix names, if any."""
+    return SUFFIXES.get(out.suffix.lower())
 
 
 def candump_line(frame: dict[str, Any], interface: str, fallback_ns: int = 0) -> str:
@@ -41,11 +83,27 @@ def candump_line(frame: dict[str, Any], interface: str, fallback_ns: int = 0) ->
     return f"({sec:010d}.{usec:06d}) {interface} {head}#{body}\n"
 
 
-def export_candump(path: Path, out: Path, interface: str = "can0") -> int:
-    """Write every recorded frame of path to out; the number of frames."""
+def export_can(path: Path, out: Path, fmt: str, interface: str = "can0") -> Exported:
+    """Write every recorded frame of path to out in format fmt (one of FORMATS); interface names the
+    bus on candump lines."""
+    frames = Recording(path).messages([CAN_TOPIC])
     n = 0
-    with open(out, "w", encoding="ascii") as f:
-        for m in Recording(path).messages([CAN_TOPIC]):
-            f.write(candump_line(m.json(), interface, m.log_time))
+    if fmt == "candump":
+        with open(out, "w", encoding="ascii") as f:
+            for m in frames:
+                f.write(candump_line(m.json(), interface, m.log_time))
+                n += 1
+        return Exported(n, 0)
+    cannot = _LEFT_OUT.get(fmt)
+    left_out = 0
+    with _WRITERS[fmt](out) as writer:
+        for m in frames:
+            msg = can_message(m.json())
+            if msg.timestamp <= 0.0:
+                msg.timestamp = m.log_time / 1e9
+            if cannot is not None and cannot(msg):
+                left_out += 1
+                continue
+            writer.on_message_received(msg)
             n += 1
-    return n
+    return Exported(n, left_out)
