@@ -39,6 +39,7 @@ from youbot_hil.record.schemas import (
     models_by_key,
 )
 from youbot_hil.record.sink import McapSink, RecordingError, output_base, part_path
+from youbot_hil.tools.foxglove_bridge import SCENE_TOPIC, TF_TOPIC
 
 FRAMES = [
     can.Message(arbitration_id=0x181, is_extended_id=False, data=b"\x01\x02", timestamp=1.8e9 + 0.123456),
@@ -254,9 +255,11 @@ def test_the_foxglove_layout_is_well_formed() -> None:
     }
     for panel, cfg in doc["configById"].items():
         kind = panel.split("!")[0]
-        assert kind in ("Plot", "RosOut", "RawMessages"), panel
+        assert kind in ("Plot", "RosOut", "RawMessages", "3D"), panel
         if kind == "RosOut":
             assert cfg["topicToRender"] == LOG_TOPIC
+        if kind == "3D":  # the live view's scene (youbot_hil.tools.foxglove_bridge)
+            assert set(cfg["topics"]) == {SCENE_TOPIC, TF_TOPIC} and cfg["followTf"] == "base_footprint"
         for p in [*cfg.get("paths", []), *([cfg["xAxisPath"]] if "xAxisPath" in cfg else [])]:
             topic, _, rest = p["value"].rpartition('".')
             field = rest.split("[")[0]

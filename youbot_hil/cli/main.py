@@ -20,6 +20,7 @@ GROUPS = (
     "youbot_hil.cli.core",
     "youbot_hil.cli.tools",
     "youbot_hil.cli.recording",
+    "youbot_hil.cli.viewer",
     "youbot_hil.cli.demo",
     "youbot_hil.cli.ops",
 )

@@ -57,7 +57,7 @@ from youbot_hil.record.schemas import (
     models_by_key,
     schema_name,
 )
-from youbot_hil.record.sink import ChannelDef, McapSink, RecordingError, output_base
+from youbot_hil.record.sink import ChannelDef, ChannelSink, McapSink, RecordingError, output_base
 from youbot_hil.system.config import DaemonConfig
 
 log = structlog.get_logger("youbot_hil.record")
@@ -115,9 +115,10 @@ def _stamp_ns(stamp: object, default: int) -> int:
 
 
 class Recorder:
-    """Turns Zenoh samples and CAN frames into messages of the sink, and counts them."""
+    """Turns Zenoh samples and CAN frames into messages of a sink (a recording, or the live Foxglove view)
+    and counts them: every channel is the same wherever it goes."""
 
-    def __init__(self, sink: McapSink, keys: Keys, can_bus: str | None) -> None:
+    def __init__(self, sink: ChannelSink, keys: Keys, can_bus: str | None) -> None:
         self._sink = sink
         self._models = models_by_key(keys)
         self.samples = 0
@@ -140,14 +141,15 @@ class Recorder:
     def _count(self, topic: str) -> None:
         self.by_topic[topic] = self.by_topic.get(topic, 0) + 1
 
-    def sample(self, key: str, payload: bytes, encoding: str, put: bool, now_ns: int) -> None:
-        """One Zenoh sample: on its key's channel if valid, else whole on /invalid."""
+    def sample(self, key: str, payload: bytes, encoding: str, put: bool, now_ns: int) -> BaseModel | None:
+        """One Zenoh sample: on its key's channel if valid, else whole on /invalid; the message if it
+        was its key's model."""
         self.samples += 1
         model = self._models.get(key)
         if not self._sink.defined(key):
             self._define(key, model, encoding)
         stamp_ns = now_ns
-        event: Event | None = None
+        value: BaseModel | None = None
         error: str | None = None
         if not put:
             error = "delete"
@@ -159,7 +161,6 @@ class Recorder:
                 error = f"not a {model.__name__}: {'.'.join(map(str, first['loc'])) or '(message)'}: {first['msg']}"
             else:
                 stamp_ns = _stamp_ns(getattr(value, "stamp", None), now_ns)
-                event = value if isinstance(value, Event) else None
         else:
             try:
                 doc = json.loads(payload)
@@ -173,12 +174,13 @@ class Recorder:
                 INVALID_TOPIC, now_ns, now_ns, invalid_json(key, "put" if put else "delete", encoding, error, payload)
             )
             self._count(INVALID_TOPIC)
-            return
+            return None
         self._sink.write(key, now_ns, stamp_ns, payload)
         self._count(key)
-        if event is not None:
-            self._sink.write(LOG_TOPIC, now_ns, stamp_ns, log_json(event, key, stamp_ns))
+        if isinstance(value, Event):
+            self._sink.write(LOG_TOPIC, now_ns, stamp_ns, log_json(value, key, stamp_ns))
             self._count(LOG_TOPIC)
+        return value
 
     def frame(self, msg: can.Message, now_ns: int) -> None:
         """One CAN frame, with the bus timestamp as publish_time."""

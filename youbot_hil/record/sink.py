@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Final
+from typing import Final, Protocol
 
 from mcap.writer import CompressionType, Writer
 
@@ -46,6 +46,19 @@ class ChannelDef:
     schema_name: str
     schema: bytes
     metadata: dict[str, str] = field(default_factory=dict)
+
+
+class ChannelSink(Protocol):
+    """Where the recorder's messages go: an MCAP file (McapSink) or a live view (the Foxglove bridge)."""
+
+    def define(self, topic: str, channel: ChannelDef) -> None:
+        """Declare a topic before its first message."""
+
+    def defined(self, topic: str) -> bool:
+        """Whether define() was called for topic."""
+
+    def write(self, topic: str, log_ns: int, publish_ns: int, data: bytes) -> None:
+        """One message: JSON of its topic's schema, received at log_ns, stamped publish_ns."""
 
 
 def output_base(out: Path, robot: str) -> Path:
