@@ -110,8 +110,11 @@ def _watch(a: argparse.Namespace) -> int:
         if s:
             t.add_row("lifecycle / phase", f"{s['lifecycle']} / {s['phase']} ({s['controller']})")
             t.add_row("chi (m)", " ".join(f"{v:+.4f}" for v in s["chi"]))
-            t.add_row("chi_d (m)", " ".join(f"{v:+.4f}" for v in s["chi_d"]))
-            t.add_row("|e| (mm)", f"{1e3 * sum(v * v for v in s['e']) ** 0.5:.2f}")
+            if s["lifecycle"] == "active":  # else the daemon still reports the last target: stale
+                t.add_row("chi_d (m)", " ".join(f"{v:+.4f}" for v in s["chi_d"]))
+                t.add_row("|e| (mm)", f"{1e3 * sum(v * v for v in s['e']) ** 0.5:.2f}")
+            else:
+                t.add_row("chi_d, |e|", f"- (no target while {s['lifecycle']})")
             t.add_row("G", " ".join(f"{v:.3f}" for v in s["G"]))
         if tm:
             t.add_row(
