@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-SRC    := youbot_hil firmware_sim tests benchmarks
+SRC    := youbot_hil firmware_sim tests benchmarks examples
 
 .PHONY: venv demo test test-unit test-vcan lint bench bench-quick clean
 
