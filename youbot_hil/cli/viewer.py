@@ -17,7 +17,12 @@ from typing import Any
 def _foxglove(args: argparse.Namespace) -> int:
     from youbot_hil.infra.zenoh_session import check_endpoint
     from youbot_hil.tools.client import DEFAULT_CONNECT
-    from youbot_hil.tools.foxglove_bridge import BridgeOptions, run
+
+    try:
+        from youbot_hil.tools.foxglove_bridge import BridgeOptions, run
+    except ModuleNotFoundError as err:  # foxglove-sdk is in the tools extra
+        print(f"youbot-hil foxglove needs {err.name}: pip install 'youbot-hil[tools]'", file=sys.stderr)
+        return 1
 
     connect = args.connect or [DEFAULT_CONNECT]
     try:
