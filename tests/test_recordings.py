@@ -133,16 +133,21 @@ def test_candump_is_an_alias_and_bad_usage_is_one_line(
     assert "No such file" in capsys.readouterr().err
 
 
-def test_what_a_format_cannot_hold_is_left_out_and_counted(tmp_path: Path) -> None:
-    """Remote, error and CAN FD frames (the recorder's own writer, no processes)."""
-    path = tmp_path / "frames.mcap"
+def _mcap(path: Path, frames: list[can.Message]) -> Path:
+    """A recording of frames only, read at 1.9e9 s + i ns (the recorder's own writer, no processes)."""
     sink = McapSink(path, {})
     rec = Recorder(sink, Keys("r"), "virtual:x")
-    error = can.Message(arbitration_id=0x80, is_error_frame=True, dlc=8, data=bytes(8), timestamp=1.8e9 + 5)
-    frames = [*FRAMES, error]
     for i, msg in enumerate(frames):
         rec.frame(msg, 1_900_000_000_000_000_000 + i)
     sink.close(rec.stats())
+    return path
+
+
+def test_what_a_format_cannot_hold_is_left_out_and_counted(tmp_path: Path) -> None:
+    """Remote, error and CAN FD frames."""
+    error = can.Message(arbitration_id=0x80, is_error_frame=True, dlc=8, data=bytes(8), timestamp=1.8e9 + 5)
+    frames = [*FRAMES, error]
+    path = _mcap(tmp_path / "frames.mcap", frames)
     for fmt, left_out in (("blf", 0), ("candump", 0), ("asc", 0), ("trc", 4), ("csv", 2)):
         out = tmp_path / f"f{SUFFIX[fmt]}"
         done = export_can(path, out, fmt)
@@ -151,3 +156,15 @@ def test_what_a_format_cannot_hold_is_left_out_and_counted(tmp_path: Path) -> No
     for i, (a, b) in enumerate(zip(frames, can.LogReader(tmp_path / "f.blf"), strict=True)):  # BLF holds them all
         ts = a.timestamp if a.timestamp > 0 else 1.9e9 + i * 1e-9  # no bus time: the time it was read
         assert b.equals(a, timestamp_delta=None, check_channel=False) and abs(b.timestamp - ts) < 2e-6, (a, b)
+
+
+@pytest.mark.parametrize("start", [0.019_873, 0.000_5, 0.999_9])
+def test_asc_gives_the_start_to_the_millisecond(tmp_path: Path, start: float) -> None:
+    frames = [can.Message(arbitration_id=0x181, data=b"\x01", timestamp=1.8e9 + start + i) for i in range(3)]
+    out = tmp_path / "f.asc"
+    export_can(_mcap(tmp_path / "f.mcap", frames), out, "asc")
+    back = list(can.LogReader(out, relative_timestamp=False))
+    assert [round(b.timestamp - a.timestamp, 6) for a, b in zip(frames, back, strict=True)] == [
+        round(back[0].timestamp - frames[0].timestamp, 6)
+    ] * 3
+    assert -1e-3 < back[0].timestamp - frames[0].timestamp <= 0.0  # the start, cut to the millisecond

@@ -12,13 +12,15 @@ recorder read it when the bus gave none).
 What a format cannot hold is left out and counted: python-can's TRC writer takes no remote, error
 or CAN FD frames, and CSV has no CAN FD flags. ASC keeps an error frame without its identifier and
 data, and stores times from a start given in milliseconds: times between frames are exact to the
-microsecond, their sum to the millisecond.
+microsecond, their sum to the millisecond (python-can 4.6 writes that start wrong when its
+milliseconds are below 100: the ASC writer here pads them).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any, Final
 
@@ -31,9 +33,18 @@ CAN_ERR_FLAG: Final = 0x20000000
 CANFD_BRS: Final = 0x01
 CANFD_ESI: Final = 0x02
 
+
+class _ASCWriter(can.ASCWriter):
+    """python-can's ASC writer with the start time's milliseconds padded to 3 digits: python-can 4.6
+    writes 19 ms as ``.19``, which every reader, python-can's own too, takes for 190 ms."""
+
+    def _format_header_datetime(self, dt: datetime) -> str:
+        return dt.strftime(self.FORMAT_DATE.format(f"{dt.microsecond // 1000:03d}"))
+
+
 #: python-can's writer of each format but candump
 _WRITERS: Final[dict[str, Callable[[Path], can.io.generic.MessageWriter]]] = {
-    "asc": can.ASCWriter,
+    "asc": _ASCWriter,
     "blf": can.BLFWriter,
     "trc": can.TRCWriter,
     "csv": can.CSVWriter,
