@@ -4,7 +4,7 @@ The document is regenerated and compared with the committed one; its examples ar
 the models and the channel schemas; the quality of service it states is read off the samples a
 running daemon and emulator send (and the example client). The example runs as a real process
 against a real stack, as does ``youbot-hil watch``. One stack for the module; every test leaves the
-robot inactive.
+robot inactive (and each starts from inactive).
 """
 
 from __future__ import annotations
@@ -55,12 +55,23 @@ def test_every_example_is_valid_for_its_model_and_its_channel_schema() -> None:
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+def robot(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     st = Stack(tmp_path_factory.mktemp("api"))
     try:
         yield st.up()
     finally:
         st.close()
+
+
+@pytest.fixture
+def stack(robot: Stack) -> Stack:
+    """The module's robot, inactive: a fault the VM caused in an earlier test (a stall past a heartbeat
+    timeout) stays that test's."""
+    lifecycle = robot.status()["lifecycle"]
+    if lifecycle != "inactive":
+        robot.cmd("reset" if lifecycle == "fault" else "deactivate")
+        robot.wait_lifecycle("inactive", 30)
+    return robot
 
 
 class Tap:
