@@ -11,15 +11,16 @@ from pathlib import Path
 from typing import Any
 
 import can
+import jsonschema
 import pytest
 import zenoh
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
 from youbot_hil.infra.events import EventLog, event_publisher
 from youbot_hil.infra.settings import DATA_DIR as CONFIG_DIR
 from youbot_hil.infra.zenoh_session import ZenohConfig, build_config
 from youbot_hil.protocol.keys import Keys
-from youbot_hil.protocol.messages import Event, schemas
+from youbot_hil.protocol.messages import EstimatorTelemetry, Event, Setpoint, schemas
 from youbot_hil.record.export import candump_line
 from youbot_hil.record.reader import Recording, RecordingFormatError
 from youbot_hil.record.recorder import Inbox, Recorder, RecorderLoop, RecordOptions, StopRequest, status_key
@@ -40,6 +41,7 @@ from youbot_hil.record.schemas import (
     models_by_key,
 )
 from youbot_hil.record.sink import McapSink, RecordingError, output_base, part_path
+from youbot_hil.tools.foxglove_bridge import SCENE_TOPIC, TF_TOPIC
 
 FRAMES = [
     can.Message(arbitration_id=0x181, is_extended_id=False, data=b"\x01\x02", timestamp=1.8e9 + 0.123456),
@@ -93,8 +95,30 @@ def test_every_channel_schema_is_one_foxglove_reads() -> None:
     foxglove_parse(FOXGLOVE_LOG_SCHEMA)
     foxglove_parse(ANY_JSON_SCHEMA)
     est = json.loads(model_schema(models_by_key(Keys("r"))[Keys("r").estimator]))
-    assert "J" not in est["properties"] and est["additionalProperties"] is True  # a matrix: allowed, undescribed
-    assert est["properties"]["hk_eig"]["items"] == {"type": "number"}
+    assert "J" not in est["properties"]  # a matrix: Foxglove has no form for it...
+    assert est["allOf"][0]["properties"]["J"]["prefixItems"][0]["type"] == "array"  # ...the exact schema has
+    # nullable items: a float64 array for Foxglove, whose items keyword covers no position of the tuple
+    assert est["properties"]["hk_eig"] == {"type": "array", "prefixItems": [{}, {}], "items": {"type": "number"}}
+    ev = json.loads(model_schema(Event))
+    assert "reason" not in ev["properties"] and ev["allOf"][0]["properties"]["reason"]["anyOf"][1] == {"type": "null"}
+
+
+def test_stored_schemas_accept_exactly_what_the_models_accept() -> None:
+    est = json.loads(model_schema(EstimatorTelemetry))
+    ok = {"k": 1, "t": 0.0, "stamp": 1.0, "estimator": "stkf", "J": [[0.0] * 8] * 3, "lam": 1.0, "trace_p": 1.0}
+    ok |= {"innovation": [0.0, 0.0, 0.0], "hk_eig": [None, 1.5], "frozen": False}
+    EstimatorTelemetry.model_validate(ok)
+    jsonschema.validate(ok, est)
+    for bad in ({"hk_eig": [None, "x"]}, {"J": [[0.0] * 7] * 3}, {"extra": 1}, {"hk_eig": [1.0, 1.0, 1.0]}):
+        with pytest.raises(ValidationError):
+            EstimatorTelemetry.model_validate(ok | bad)
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(ok | bad, est)
+    sp = json.loads(model_schema(Setpoint))
+    for target in ({"kind": "pose", "position": [0.1, 0.0, 0.5]}, {"kind": "hold"}, {"kind": "circle", "laps": 1}):
+        jsonschema.validate({"seq": 1, "target": target}, sp)  # every alternative of the union, not the first
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({"seq": 1, "target": {"kind": "pose"}}, sp)
 
 
 def test_a_union_foxglove_cannot_describe_is_refused() -> None:
@@ -233,9 +257,11 @@ def test_the_foxglove_layout_is_well_formed() -> None:
     }
     for panel, cfg in doc["configById"].items():
         kind = panel.split("!")[0]
-        assert kind in ("Plot", "RosOut", "RawMessages"), panel
+        assert kind in ("Plot", "RosOut", "RawMessages", "3D"), panel
         if kind == "RosOut":
             assert cfg["topicToRender"] == LOG_TOPIC
+        if kind == "3D":  # the live view's scene (youbot_hil.tools.foxglove_bridge)
+            assert set(cfg["topics"]) == {SCENE_TOPIC, TF_TOPIC} and cfg["followTf"] == "base_footprint"
         for p in [*cfg.get("paths", []), *([cfg["xAxisPath"]] if "xAxisPath" in cfg else [])]:
             topic, _, rest = p["value"].rpartition('".')
             field = rest.split("[")[0]

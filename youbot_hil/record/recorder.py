@@ -61,7 +61,7 @@ from youbot_hil.record.schemas import (
     models_by_key,
     schema_name,
 )
-from youbot_hil.record.sink import ChannelDef, McapSink, RecordingError, output_base
+from youbot_hil.record.sink import ChannelDef, ChannelSink, McapSink, RecordingError, output_base
 from youbot_hil.system.config import DaemonConfig
 
 log = structlog.get_logger("youbot_hil.record")
@@ -123,9 +123,10 @@ def _stamp_ns(stamp: object, default: int) -> int:
 
 
 class Recorder:
-    """Turns Zenoh samples and CAN frames into messages of the sink, and counts them."""
+    """Turns Zenoh samples and CAN frames into messages of a sink (a recording, or the live Foxglove view)
+    and counts them: every channel is the same wherever it goes."""
 
-    def __init__(self, sink: McapSink, keys: Keys, can_bus: str | None, max_bytes: int = 131_072) -> None:
+    def __init__(self, sink: ChannelSink, keys: Keys, can_bus: str | None, max_bytes: int = 131_072) -> None:
         self._sink = sink
         self._models = models_by_key(keys)
         self._max_bytes = max_bytes
@@ -150,40 +151,42 @@ class Recorder:
     def _count(self, topic: str) -> None:
         self.by_topic[topic] = self.by_topic.get(topic, 0) + 1
 
-    def sample(self, key: str, payload: bytes, encoding: str, put: bool, now_ns: int) -> None:
-        """One Zenoh sample: on its key's channel if valid, else whole on /invalid. Never raises but
-        for the recording itself (RecordingError): a sample that trips the recorder is kept as invalid."""
+    def sample(self, key: str, payload: bytes, encoding: str, put: bool, now_ns: int) -> BaseModel | None:
+        """One Zenoh sample: on its key's channel if valid, else whole on /invalid; the message if it
+        was its key's model. Never raises but for the recording itself (RecordingError): a sample that
+        trips the recorder is kept as invalid."""
         self.samples += 1
         try:
-            self._sample(key, payload, encoding, put, now_ns)
+            return self._sample(key, payload, encoding, put, now_ns)
         except RecordingError:
             raise
         except Exception as err:  # last resort: what a sender puts can never end the recording
             log.exception("sample not recorded normally", key=key[:200], bytes=len(payload))
             self._invalid(key, put, encoding, f"recorder error: {type(err).__name__}", payload, now_ns)
+            return None
 
-    def _sample(self, key: str, payload: bytes, encoding: str, put: bool, now_ns: int) -> None:
+    def _sample(self, key: str, payload: bytes, encoding: str, put: bool, now_ns: int) -> BaseModel | None:
         model = self._models.get(key)
         if not self._sink.defined(key):
             if model is None and self._extra_keys >= MAX_EXTRA_KEYS:
                 self._invalid(
                     key, put, encoding, f"no channel: over {MAX_EXTRA_KEYS} keys without a model", payload, now_ns
                 )
-                return
+                return None
             self._extra_keys += model is None
             self._define(key, model, encoding)
         stamp_ns = now_ns
-        event: Event | None = None
+        value: BaseModel | None = None
         error: str | None = None
         if not put:
             error = "delete"
         elif model is not None:
-            value = decode(model, key, payload, self._max_bytes)
-            if isinstance(value, Rejection):
-                error = value.reason
+            decoded = decode(model, key, payload, self._max_bytes)
+            if isinstance(decoded, Rejection):
+                error = decoded.reason
             else:
+                value = decoded
                 stamp_ns = _stamp_ns(getattr(value, "stamp", None), now_ns)
-                event = value if isinstance(value, Event) else None
         else:
             doc = decode_any(key, payload, self._max_bytes)
             if isinstance(doc, Rejection):
@@ -192,12 +195,13 @@ class Recorder:
                 stamp_ns = _stamp_ns(doc.get("stamp") if isinstance(doc, dict) else None, now_ns)
         if error is not None:
             self._invalid(key, put, encoding, error, payload, now_ns)
-            return
+            return None
         self._sink.write(key, now_ns, stamp_ns, payload)
         self._count(key)
-        if event is not None:
-            self._sink.write(LOG_TOPIC, now_ns, stamp_ns, log_json(event, key, stamp_ns))
+        if isinstance(value, Event):
+            self._sink.write(LOG_TOPIC, now_ns, stamp_ns, log_json(value, key, stamp_ns))
             self._count(LOG_TOPIC)
+        return value
 
     def _invalid(self, key: str, put: bool, encoding: str, error: str, payload: bytes, now_ns: int) -> None:
         self.invalid += 1
