@@ -96,11 +96,16 @@ def test_sdnotify_sends_to_the_socket_and_reads_the_watchdog_interval(tmp_path: 
         n = SdNotifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"})
         assert n.watchdog_interval_s == 0.2
         n.ready("inactive")
-        n.watchdog()
+        n.watchdog(10.0, on_time=True)
+        n.watchdog(10.1, on_time=True)  # within half the interval: no second ping
+        n.watchdog(10.3, on_time=False)  # late: left for systemd to see
+        n.watchdog(10.4, on_time=True)
         n.stopping()
         assert srv.recv(100) == b"READY=1\nSTATUS=inactive"
         assert srv.recv(100) == b"WATCHDOG=1"
+        assert srv.recv(100) == b"WATCHDOG=1"
         assert srv.recv(100) == b"STOPPING=1\nSTATUS=stopping"
+        assert n.pings == 2
         n.close()
     finally:
         srv.close()

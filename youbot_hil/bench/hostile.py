@@ -66,7 +66,9 @@ def one_run(seconds: float, attack: bool, workdir: Path) -> dict[str, Any]:
     # route and parse competes with its Zenoh threads, not with its loop
     # and the emulator just below it: it stands for drives, which the host's load never starves
     sim = {"sched_fifo": True, **quiet}
-    topo = Topology(workdir, "hostile", None, {"loop": {"sched_fifo": True, "mlockall": True}, **quiet}, sim)
+    # and the nice values of the units in deploy/systemd: the recorder yields to the daemon's Zenoh threads
+    daemon = {"loop": {"sched_fifo": True, "mlockall": True}, **quiet}
+    topo = Topology(workdir, "hostile", None, daemon, sim, nice={"daemon": -5, "record": 5})
     period = 1.0 / 200.0
     out: dict[str, Any] = {"attack": attack, "seconds": seconds}
     try:

@@ -138,6 +138,8 @@ class Topology:
     router: str | None = None
     user: str | None = None
     password_file: Path | None = None
+    #: nice values by process name ("sim", "daemon", "record"), as a deployment's units set them
+    nice: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.workdir = self.workdir.resolve()
@@ -195,6 +197,8 @@ class Topology:
     def spawn(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> Proc:
         """Start a process with its output in workdir/NAME-N.log."""
         log = self.workdir / f"{name}-{len(self.procs)}.log"
+        if name in self.nice:  # every thread inherits it, also those that the libraries start
+            argv = ["nice", "-n", str(self.nice[name]), *argv]
         with log.open("wb") as fh:
             popen = subprocess.Popen(
                 argv,

@@ -7,6 +7,7 @@ $NOTIFY_SOCKET) every call is a no-op. The watchdog interval is half of $WATCHDO
 
 from __future__ import annotations
 
+import math
 import os
 import socket
 from collections.abc import Mapping
@@ -29,6 +30,8 @@ class SdNotifier:
         self.watchdog_interval_s: float | None = int(usec) / 2e6 if usec.isdigit() and int(usec) > 0 and mine else None
         self.sent = 0
         self.errors = 0
+        self.pings = 0
+        self._pinged_at = -math.inf
 
     @property
     def enabled(self) -> bool:
@@ -53,8 +56,13 @@ class SdNotifier:
         """STATUS=..."""
         self.notify(f"STATUS={status}")
 
-    def watchdog(self) -> None:
-        """WATCHDOG=1: the loop is alive and healthy."""
+    def watchdog(self, now: float, on_time: bool) -> None:
+        """WATCHDOG=1 at half systemd's interval, only while the caller keeps time: a loop that does
+        not is left for systemd to see."""
+        if self.watchdog_interval_s is None or not on_time or now - self._pinged_at < self.watchdog_interval_s:
+            return
+        self._pinged_at = now
+        self.pings += 1
         self.notify("WATCHDOG=1")
 
     def stopping(self) -> None:

@@ -122,7 +122,7 @@ class Inputs:
             rep.refused("cmd", f"command {c} refused", why, {"command": c, "seq": cmd.seq}, now)
             return False
         self.commands_accepted += 1
-        rep.event("info", f"command {c} accepted", detail={"command": c, "seq": cmd.seq, "state": state.value})
+        rep.events.put("info", f"command {c} accepted", detail={"command": c, "seq": cmd.seq, "state": state.value})
         if c == "activate":
             intents.append(Activate())
         elif c == "deactivate":
@@ -144,5 +144,6 @@ class Inputs:
             return
         self.setpoints_accepted += 1
         if not tracking:
-            rep.event("info", f"setpoint {kind} accepted (starts when tracking)", detail={"seq": sp.seq, "kind": kind})
+            detail = {"seq": sp.seq, "kind": kind}
+            rep.events.put("info", f"setpoint {kind} accepted (starts when tracking)", detail=detail)
         intents.append(Follow(sp))

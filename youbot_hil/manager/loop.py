@@ -10,17 +10,15 @@ burst. The same loop runs the daemon on real time and the offline runner on simu
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import structlog
 
 from youbot_hil.control.controller import Phase, TaskSpaceController
 from youbot_hil.control.estimator import Array
-from youbot_hil.control.tracking import Note, ProbeDone, Started, Tracker
+from youbot_hil.control.tracking import Note, Tracker
 from youbot_hil.hardware.interface import DriveCommand, Hardware, HardwareError, NodeIdentity
 from youbot_hil.infra.clock import SystemClock
 from youbot_hil.infra.sdnotify import SdNotifier
@@ -38,7 +36,7 @@ from youbot_hil.manager.inputs import (
 from youbot_hil.manager.lifecycle import Lifecycle, State
 from youbot_hil.manager.reporter import Outbound, Reporter
 from youbot_hil.manager.settings import Clock, ManagerSettings
-from youbot_hil.manager.status import publish_telemetry, status_json
+from youbot_hil.manager.status import Counters, publish_telemetry, status_json
 from youbot_hil.manager.supervisor import Supervisor, Verdict
 from youbot_hil.manager.timing import LoopStats
 from youbot_hil.protocol.messages import EventKind
@@ -46,17 +44,6 @@ from youbot_hil.protocol.messages import EventKind
 log = structlog.get_logger("youbot_hil.loop")
 SYNC_STATES = (State.INACTIVE, State.ACTIVE, State.FAULT)
 SERVE_GUARD_S = 0.0003  #: stop serving the bus this long before the deadline, then sleep to it exactly
-
-
-@dataclass
-class Counters:
-    """What the status reports besides the lifecycle."""
-
-    cycles: int = 0
-    faults: int = 0
-    bringups: int = 0
-    status_queries: int = 0
-    watchdog_pings: int = 0
 
 
 Truth = Callable[[], Array]
@@ -100,9 +87,6 @@ class ControlLoop:
         self._ready_sent = False
         self._activated_at = 0.0
         self._estop = False
-        self._wd_last = -math.inf
-        self._last_overrun_log = -math.inf
-        self._overruns_unlogged = 0
 
     # ================================================================= running
 
@@ -128,8 +112,7 @@ class ControlLoop:
             self._cycle(deadline, wake, late)
             deadline += period
             if clock.monotonic() > deadline:
-                self.stats.overruns += 1
-                self._log_overrun(wake)
+                self.stats.overrun(wake, self.log, self.s.loop.overrun_log_interval_s)
             if until is not None and until():
                 break
         self._shutdown()
@@ -143,16 +126,6 @@ class ControlLoop:
             except HardwareError as f:
                 self._bus_fault(f)
         self.clock.sleep_until(deadline)
-
-    def _log_overrun(self, now: float) -> None:
-        self._overruns_unlogged += 1
-        if now - self._last_overrun_log >= self.s.loop.overrun_log_interval_s:
-            self.log.warning(
-                "loop overrun", overruns=self.stats.overruns, since_last_log=self._overruns_unlogged,
-                skipped_periods=self.stats.skipped,
-            )  # fmt: skip
-            self._last_overrun_log = now
-            self._overruns_unlogged = 0
 
     # ================================================================= one cycle
 
@@ -184,7 +157,8 @@ class ControlLoop:
         self.stats.add(late * 1e6, compute_us, latency_us)
         publish_telemetry(self, wake)
         self.counters.status_queries += self.out.answer_status(lambda: status_json(self))
-        self._watchdog(wake, deadline, clock.monotonic())
+        on_time = wake - deadline <= self.s.supervision.watchdog_late_periods * self.period
+        self.notifier.watchdog(clock.monotonic(), on_time)
 
     def _update(self, now: float) -> tuple[DriveCommand, Array]:
         """Supervision and the controller: what the drives do this cycle."""
@@ -213,18 +187,8 @@ class ControlLoop:
             self.controller, now, fb.chi, fb.omega, fb.pose_fresh and fb.complete, fb.paired, verdict.hold, notes
         )
         for note in notes:
-            self._note(note)
+            self.reporter.note(note, self.controller.estimator.name)
         return omega
-
-    def _note(self, note: Note) -> None:
-        if isinstance(note, Started):
-            detail = {"seq": note.seq, "kind": note.kind, "approach_s": note.approach_s, "duration_s": note.duration_s}
-            self.reporter.event("info", f"setpoint {note.kind} accepted", detail=detail)
-        elif isinstance(note, ProbeDone):
-            detail = {"cycles": note.cycles, "estimator": self.controller.estimator.name}
-            self.reporter.event("info", "probe done: J_hat(0) fitted, tracking", reason="probe done", detail=detail)
-        else:
-            self.reporter.event("warning", "setpoint stream stopped: holding", reason="setpoint timeout")
 
     # ================================================================= intents
 
@@ -248,12 +212,12 @@ class ControlLoop:
             elif isinstance(it, SelectController) and self.lifecycle.state is not State.ACTIVE:
                 params = self.s.controller.model_copy(update={"name": it.name})
                 self.controller = TaskSpaceController(params, self.period, self._truth)
-                self.reporter.event("info", f"controller {it.name} selected", detail={"controller": it.name})
+                self.reporter.events.put("info", f"controller {it.name} selected", detail={"controller": it.name})
             elif isinstance(it, Follow) and self.lifecycle.state in (State.ACTIVE, State.INACTIVE):
                 tracking = self.controller.phase is Phase.TRACKING and self.lifecycle.state is State.ACTIVE
                 started = self.tracker.offer(it.setpoint, now, self.hw.feedback.chi, tracking)
                 if started is not None:
-                    self._note(started)
+                    self.reporter.note(started, self.controller.estimator.name)
 
     # ================================================================= lifecycle actions
 
@@ -310,20 +274,11 @@ class ControlLoop:
 
     def _on_transition(self, old: State, new: State, reason: str) -> None:
         kind: EventKind = "fault" if new is State.FAULT else "lifecycle"
-        self.reporter.event(kind, f"{old.value} -> {new.value}", reason=reason, lifecycle=new.value, previous=old.value)
+        events = self.reporter.events
+        events.put(kind, f"{old.value} -> {new.value}", reason=reason, lifecycle=new.value, previous=old.value)
         self.notifier.status(new.value if new is not State.FAULT else f"fault: {reason}")
 
-    # ================================================================= watchdog, shutdown
-
-    def _watchdog(self, wake: float, deadline: float, now: float) -> None:
-        interval = self.notifier.watchdog_interval_s
-        if interval is None or now - self._wd_last < interval:
-            return
-        if wake - deadline > self.s.supervision.watchdog_late_periods * self.period:
-            return  # the loop is not keeping time: let systemd see it
-        self._wd_last = now
-        self.counters.watchdog_pings += 1
-        self.notifier.watchdog()
+    # ================================================================= shutdown
 
     def _shutdown(self) -> None:
         """SIGTERM: quick stop, wait for the drives to stop (bounded), disable, NMT stop."""

@@ -16,10 +16,10 @@ from typing import Any, Protocol
 
 from pydantic import Field
 
+from youbot_hil.control.tracking import Note, ProbeDone, Started
 from youbot_hil.infra.events import EventLog
 from youbot_hil.infra.settings import Section
 from youbot_hil.protocol.inbound import Rejection
-from youbot_hil.protocol.messages import EventKind
 
 REJECT_BURST = 10  #: rejection events per key class published at once...
 REJECT_RATE = 10.0  #: ... and per second after that; the others are summed up
@@ -82,17 +82,16 @@ class Reporter:
         self._summary_at = -1e18
         self.rejections_summed = 0  #: rejections reported in summaries, not one by one
 
-    def event(
-        self,
-        kind: EventKind,
-        message: str,
-        reason: str | None = None,
-        detail: dict[str, Any] | None = None,
-        lifecycle: str | None = None,
-        previous: str | None = None,
-    ) -> None:
-        """One event now."""
-        self.events.put(kind, message, reason, detail, lifecycle, previous)
+    def note(self, note: Note, estimator: str) -> None:
+        """What the tracker noticed this cycle, as an event."""
+        if isinstance(note, Started):
+            detail = {"seq": note.seq, "kind": note.kind, "approach_s": note.approach_s, "duration_s": note.duration_s}
+            self.events.put("info", f"setpoint {note.kind} accepted", detail=detail)
+        elif isinstance(note, ProbeDone):
+            detail = {"cycles": note.cycles, "estimator": estimator}
+            self.events.put("info", "probe done: J_hat(0) fitted, tracking", reason="probe done", detail=detail)
+        else:
+            self.events.put("warning", "setpoint stream stopped: holding", reason="setpoint timeout")
 
     def rejected(self, r: Rejection, now: float) -> None:
         """A rejected input: its own event while the class is under its limit, else summed up."""
@@ -113,7 +112,7 @@ class Reporter:
         if bucket is None:
             bucket = self._buckets[cls] = _Bucket(now)
         if bucket.take(now):
-            self.event("rejected", message, reason=reason, detail=detail)
+            self.events.put("rejected", message, reason=reason, detail=detail)
             return
         self._summed.setdefault(cls, Counter())[reason.split(":", 1)[0][:80]] += 1
         self.rejections_summed += 1
@@ -127,9 +126,9 @@ class Reporter:
             self._estops_summed += 1
             return
         self._estop_this_cycle = True
-        self.event("info", "command estop accepted", detail={"command": "estop", "seq": seq, "state": state})
+        self.events.put("info", "command estop accepted", detail={"command": "estop", "seq": seq, "state": state})
         if state != "active":
-            self.event("info", "estop", reason="estop", detail={"state": state})
+            self.events.put("info", "estop", reason="estop", detail={"state": state})
 
     def flush(self, now: float) -> None:
         """End of a cycle's inputs: publish the summaries that are due."""
@@ -140,7 +139,7 @@ class Reporter:
             return
         self._summary_at = now
         for cls, n in self._limited.items():
-            self.event(
+            self.events.put(
                 "rejected",
                 f"{n} messages rejected by the rate limit",
                 reason="rate limit",
@@ -148,7 +147,7 @@ class Reporter:
             )
         for cls, reasons in self._summed.items():
             n = sum(reasons.values())
-            self.event(
+            self.events.put(
                 "rejected",
                 f"{n} more rejected on …/{cls} (over {REJECT_RATE:g} rejection events/s)",
                 reason="too many rejections",
@@ -156,7 +155,7 @@ class Reporter:
             )
         if self._estops_summed:
             n = self._estops_summed
-            self.event("info", f"{n} more estops in the last second", reason="estop", detail={"count": n})
+            self.events.put("info", f"{n} more estops in the last second", reason="estop", detail={"count": n})
         self._limited.clear()
         self._summed.clear()
         self._estops_summed = 0

@@ -1,29 +1,65 @@
 """The loop's state as the world sees it: the telemetry of a cycle and the status queryable's answer.
 
-Read-only views of a ControlLoop: which numbers go into ``…/telemetry/state`` (every cycle),
-``…/telemetry/estimator`` and ``…/telemetry/timing`` (decimated) and ``…/status``. Kept apart from
-the loop so that the loop reads as read, update, write.
+Read-only views of the loop (``LoopView``: what of it these read): which numbers go into
+``…/telemetry/state`` (every cycle), ``…/telemetry/estimator`` and ``…/telemetry/timing``
+(decimated) and ``…/status``. Kept apart from the loop so that the loop reads as read, update, write.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from typing import Protocol
 
 from youbot_hil import __version__
-from youbot_hil.manager.lifecycle import State
+from youbot_hil.control.controller import TaskSpaceController
+from youbot_hil.control.tracking import Tracker
+from youbot_hil.hardware.interface import Hardware, NodeIdentity
+from youbot_hil.infra.sdnotify import SdNotifier
+from youbot_hil.manager.inputs import Inputs
+from youbot_hil.manager.lifecycle import Lifecycle, State
+from youbot_hil.manager.reporter import Outbound, Reporter
+from youbot_hil.manager.settings import Clock, ManagerSettings
+from youbot_hil.manager.timing import LoopStats
 from youbot_hil.protocol.messages import Status, TimingTelemetry
 from youbot_hil.protocol.telemetry import estimator_json, state_json
 
-if TYPE_CHECKING:
-    from youbot_hil.manager.loop import ControlLoop
+
+@dataclass
+class Counters:
+    """What the status reports besides the lifecycle."""
+
+    cycles: int = 0
+    faults: int = 0
+    bringups: int = 0
+    status_queries: int = 0
+
+
+class LoopView(Protocol):
+    """What telemetry and status read of the loop (ControlLoop has these)."""
+
+    s: ManagerSettings
+    k: int
+    period: float
+    clock: Clock
+    lifecycle: Lifecycle
+    controller: TaskSpaceController
+    tracker: Tracker
+    hw: Hardware
+    stats: LoopStats
+    inputs: Inputs
+    out: Outbound
+    reporter: Reporter
+    counters: Counters
+    notifier: SdNotifier
+    identities: tuple[NodeIdentity, ...]
 
 
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def publish_telemetry(loop: ControlLoop, now: float) -> None:
+def publish_telemetry(loop: LoopView, now: float) -> None:
     """This cycle's state telemetry, and the estimator's and the timing's when their turn comes."""
     tel, k, st = loop.s.telemetry, loop.k, loop.lifecycle.state
     if st is State.UNCONFIGURED:
@@ -100,7 +136,7 @@ def publish_telemetry(loop: ControlLoop, now: float) -> None:
         loop.out.timing(timing.model_dump_json().encode())
 
 
-def status(loop: ControlLoop) -> Status:
+def status(loop: LoopView) -> Status:
     """What the status queryable answers."""
     inputs, frames = loop.inputs, loop.hw.frame_counts()
     return Status(
@@ -112,6 +148,7 @@ def status(loop: ControlLoop) -> Status:
         faults=list(loop.lifecycle.faults),
         counters={
             **loop.counters.__dict__,
+            "watchdog_pings": loop.notifier.pings,
             "estops": inputs.estops,
             "setpoints_accepted": inputs.setpoints_accepted,
             "commands_accepted": inputs.commands_accepted,
@@ -144,6 +181,6 @@ def status(loop: ControlLoop) -> Status:
     )
 
 
-def status_json(loop: ControlLoop) -> bytes:
+def status_json(loop: LoopView) -> bytes:
     """The status, encoded."""
     return status(loop).model_dump_json().encode()

@@ -1,12 +1,15 @@
-"""Rolling timing statistics of the loop: period jitter, compute time, feedback latency.
+"""Rolling timing statistics of the loop: period jitter, compute time, feedback latency, overruns.
 
 Each cycle writes three numbers into preallocated rings (no allocation on the hot path);
-percentiles are computed only when the timing telemetry goes out (decimated).
+percentiles are computed only when the timing telemetry goes out (decimated). Overruns are
+counted every time and logged at most once per interval, with the number since the last line.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -40,6 +43,19 @@ class LoopStats:
         self.last_jitter_us = 0.0
         self.last_compute_us = 0.0
         self.last_latency_us = 0.0
+        self._last_log = -math.inf
+        self._unlogged = 0
+
+    def overrun(self, now: float, log: Any, interval_s: float) -> None:
+        """A cycle that ended after the next deadline: counted, and a warning now and then."""
+        self.overruns += 1
+        self._unlogged += 1
+        if now - self._last_log >= interval_s:
+            log.warning(
+                "loop overrun", overruns=self.overruns, since_last_log=self._unlogged, skipped_periods=self.skipped
+            )
+            self._last_log = now
+            self._unlogged = 0
 
     def add(self, jitter_us: float, compute_us: float, latency_us: float) -> None:
         """One cycle's figures."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import signal
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -215,8 +216,7 @@ def serve(rc: RouterConfig, stop: threading.Event | None = None) -> int:
             for zid, dst in sorted(known - now):
                 log.info("link down", remote=dst, zid=zid)
             known = now
-            if wd:
-                notifier.watchdog()
+            notifier.watchdog(time.monotonic(), on_time=True)
         notifier.stopping()
         log.info("router stopping")
     finally:

@@ -33,7 +33,7 @@ class SetpointsConfig(Section):
     rate_limit_hz: float = Field(50.0, gt=0.0, description="per key; excess messages are rejected")
     rate_burst: int = Field(10, ge=1, description="messages allowed at once before the rate limit applies")
     max_waypoints: int = Field(1000, ge=1, le=100_000)
-    queue_capacity: int = Field(64, ge=1, le=4096, description="ring channel size per key")
+    queue_capacity: int = Field(32, ge=1, le=4096, description="ring channel size per key")
     max_per_cycle: int = Field(
         8, ge=1, le=4096, description="messages handled per key and cycle; the rest are dropped and counted"
     )
