@@ -13,7 +13,7 @@ from typing import Any
 import structlog
 import zenoh
 
-from youbot_hil.infra.events import EventLog, event_publisher
+from youbot_hil.infra.events import EventLog, LimitedEvents, event_publisher
 from youbot_hil.infra.zenoh_session import json_encoding
 from youbot_hil.protocol.inbound import decode
 from youbot_hil.protocol.keys import Keys
@@ -35,6 +35,7 @@ class SimLink:
         )
         self._event = event_publisher(session, keys.sim_event)
         self._events = EventLog(self._event.put, "sim", log)
+        self._rejections = LimitedEvents(self._events)
         self._faults = session.declare_subscriber(keys.sim_fault, zenoh.handlers.RingChannel(64))
         self._token = session.liveliness().declare_token(f"{keys.sim}/alive")
 
@@ -43,8 +44,17 @@ class SimLink:
         self._truth.put(payload)
 
     def event(self, kind: str, message: str, detail: dict[str, Any]) -> None:
-        """…/sim/event: ``kind`` (fault_injected, fault_ended, rejected) is the event's reason."""
+        """…/sim/event: ``kind`` (fault_injected, fault_ended) is the event's reason."""
         self._events.put("warning" if kind == "fault_injected" else "info", message, reason=kind, detail=detail)
+
+    def rejected(self, message: str, detail: dict[str, Any], now: float) -> None:
+        """A fault injection refused: an event with reason "rejected", limited like the daemon's
+        rejections, so that a flood of bad injections never makes the emulator publish once each."""
+        self._rejections.put("sim/fault", now, "info", message, "rejected", detail, tally=message)
+
+    def flush(self, now: float) -> None:
+        """The summary of refused injections, when one is due."""
+        self._rejections.flush(now, "info")
 
     def faults(self, limit: int = 16) -> list[SimFault | str]:
         """Fault injections received since the last call (or the reason one was invalid), at most limit."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+import time
 from types import FrameType
 
 import can
@@ -25,26 +26,25 @@ def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
     """Serve cfg.can.bus until SIGTERM/SIGINT; exit code."""
     from firmware_sim.bus.attach import serve_bus
 
-    if cfg.sched_fifo:  # before any thread starts: the hub's I/O thread and Zenoh's inherit it
+    session = None
+    if with_zenoh:  # before SCHED_FIFO: Zenoh's threads stay normal, so what a sender floods them
+        try:  # with never runs at the drives' priority
+            session = open_session(cfg.zenoh)
+        except SessionError as err:
+            print(f"firmware-sim: {err}", file=sys.stderr)
+            return 1
+    if cfg.sched_fifo:  # before the bus: the hub's I/O thread inherits it
         _, warnings = realtime.apply(True, cfg.rt_priority, False, None)
         for w in warnings:
             log.warning("realtime", detail=w)
-
     try:
         bus, close_bus, hub = serve_bus(cfg.can.bus, cfg.handshake_quiet_s)
     except (can.CanError, OSError, ValueError) as err:
+        if session is not None:
+            session.close()
         print(f"firmware-sim: cannot serve {cfg.can.bus}: {err}", file=sys.stderr)
         return 1
-    link: SimLink | None = None
-    session = None
-    if with_zenoh:
-        try:
-            session = open_session(cfg.zenoh)
-        except SessionError as err:
-            close_bus()
-            print(f"firmware-sim: {err}", file=sys.stderr)
-            return 1
-        link = SimLink(session, Keys(cfg.robot))
+    link = SimLink(session, Keys(cfg.robot)) if session is not None else None
     emu = Emulator(cfg, bus, on_event=link.event if link else None, on_truth=link.truth if link else None)
     if cfg.scenario is not None:
         try:
@@ -72,17 +72,19 @@ def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
         while not stop.is_set():
             emu.poll(0.01)  # frames, due replies and node timers wake it earlier; faults wait at most 10 ms
             if link is not None:
+                now = time.monotonic()
                 for f in link.faults():
                     if isinstance(f, str):
-                        link.event("rejected", f, {})
+                        link.rejected(f, {}, now)
                         continue
                     try:
                         emu.inject(f)
                     except FaultError as err:
-                        link.event("rejected", str(err), f.model_dump(exclude_none=True))
+                        link.rejected(str(err), f.model_dump(exclude_none=True), now)
                     except Exception as err:  # last resort: a fault injection never ends the emulator
                         log.exception("fault injection failed", fault=f.fault)
-                        link.event("rejected", f"fault injection failed: {type(err).__name__}", {"fault": f.fault})
+                        link.rejected(f"fault injection failed: {type(err).__name__}", {"fault": f.fault}, now)
+                link.flush(now)
     finally:
         s = emu.stats
         log.info("stopping", frames_rx=s.frames_rx, frames_tx=s.frames_tx, syncs=s.syncs, dropped=s.dropped)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from youbot_hil.infra.events import LIMIT_BURST, LIMIT_RATE, EventLog, LimitedEvents
 from youbot_hil.infra.sdnotify import SdNotifier
 from youbot_hil.manager.lifecycle import Lifecycle, State, TransitionError
 from youbot_hil.manager.timing import LoopStats
@@ -153,3 +154,28 @@ def test_master_walks_every_drive_state_to_its_target_on_the_emulated_state_mach
     for _ in range(3):
         pds.controlword(controlword_towards(pds.state, State.SWITCHED_ON))
     assert pds.state is State.SWITCHED_ON
+
+
+def test_limited_events_publish_a_burst_then_the_rate_and_sum_up_the_rest() -> None:
+    sent: list[dict[str, object]] = []
+    limited = LimitedEvents(EventLog(lambda b: sent.append(json.loads(b)), "test", logger=_Quiet()))
+    for i in range(1000):  # 1000 rejections within 1 s: a flood
+        limited.put("cmd", 100.0 + i / 1000, "rejected", f"bad {i}", f"not JSON: {i}", {})
+        limited.put("other", 100.0 + i / 1000, "rejected", "bad", "too big", {})
+    limited.flush(100.999)
+    one_by_one = [e for e in sent if e["reason"] != "too many rejections"]
+    summaries = {e["detail"]["key_class"]: e for e in sent if e["reason"] == "too many rejections"}  # type: ignore[index]
+    per_class = LIMIT_BURST + int(LIMIT_RATE * 0.999)  # the burst, and what the rate refilled in 1 s
+    assert len(one_by_one) == 2 * per_class
+    assert summaries["cmd"]["detail"]["count"] == 1000 - per_class  # type: ignore[index]
+    assert summaries["cmd"]["detail"]["reasons"] == {"not JSON": 1000 - per_class}  # type: ignore[index]
+    assert summaries["other"]["detail"]["reasons"] == {"too big": 1000 - per_class}  # type: ignore[index]
+    assert limited.summed == 2 * (1000 - per_class)
+    sent.clear()
+    limited.flush(101.5)  # nothing new, and within the second: nothing
+    assert sent == []
+
+
+class _Quiet:
+    def __getattr__(self, name: str) -> object:
+        return lambda *a, **k: None

@@ -1,10 +1,10 @@
 """What the daemon tells the world: telemetry each cycle, events, and the status queryable's answer.
 
 Telemetry is encoded on the hot path by protocol.telemetry (decimated as configured). Events go
-through one EventLog (sequence number, log line, payload). Rejections are rate-limited per key
-class, so a sender cannot make the daemon publish and log once per message: up to
-``REJECT_BURST`` events at once and ``REJECT_RATE`` a second per class, the rest summed up in one
-event a second (with the reasons counted); so are estops beyond the first of a cycle.
+through one EventLog (sequence number, log line, payload). Rejections are limited per key class
+(infra.events.LimitedEvents), so a sender cannot make the daemon publish and log once per
+message; inputs over admission's rate limit are only counted, and summed up once a second, as
+are estops beyond the first of a cycle.
 """
 
 from __future__ import annotations
@@ -17,13 +17,9 @@ from typing import Any, Protocol
 from pydantic import Field
 
 from youbot_hil.control.tracking import Note, ProbeDone, Started
-from youbot_hil.infra.events import EventLog
+from youbot_hil.infra.events import SUMMARY_S, EventLog, LimitedEvents, TokenBucket
 from youbot_hil.infra.settings import Section
 from youbot_hil.protocol.inbound import Rejection
-
-REJECT_BURST = 10  #: rejection events per key class published at once...
-REJECT_RATE = 10.0  #: ... and per second after that; the others are summed up
-SUMMARY_S = 1.0  #: how often summed-up rejections are published
 
 
 class TelemetryConfig(Section):
@@ -48,20 +44,6 @@ class Outbound(Protocol):
     def answer_status(self, payload: Callable[[], bytes]) -> int: ...
 
 
-class _Bucket:
-    def __init__(self, now: float) -> None:
-        self.tokens = float(REJECT_BURST)
-        self.last = now
-
-    def take(self, now: float) -> bool:
-        self.tokens = min(float(REJECT_BURST), self.tokens + (now - self.last) * REJECT_RATE)
-        self.last = now
-        if self.tokens >= 1.0:
-            self.tokens -= 1.0
-            return True
-        return False
-
-
 def key_class(key: str) -> str:
     """The class a key's rejections are counted in: setpoint, cmd, or unknown (below them)."""
     tail = key.rsplit("/", 1)[-1]
@@ -74,13 +56,18 @@ class Reporter:
     def __init__(self, outbound: Outbound, logger: Any, wall: Callable[[], float] = time.time) -> None:
         self.out = outbound
         self.events = EventLog(outbound.event, "daemon", logger, wall)
-        self._buckets: dict[str, _Bucket] = {}
-        self._limited: Counter[str] = Counter()  # rate-limited rejections since the last summary
-        self._summed: dict[str, Counter[str]] = {}  # other rejections over the event limit, by class
+        self.limited = LimitedEvents(self.events)  # rejections over the event limit, by class
+        self._rate_limited: Counter[str] = Counter()  # rate-limited inputs since the last summary
+        self._estops = TokenBucket(-1e18)
         self._estops_summed = 0
         self._estop_this_cycle = False
         self._summary_at = -1e18
-        self.rejections_summed = 0  #: rejections reported in summaries, not one by one
+        self._rate_limited_total = 0
+
+    @property
+    def rejections_summed(self) -> int:
+        """Rejections reported in summaries, not one by one."""
+        return self.limited.summed + self._rate_limited_total
 
     def note(self, note: Note, estimator: str) -> None:
         """What the tracker noticed this cycle, as an event."""
@@ -97,32 +84,19 @@ class Reporter:
         """A rejected input: its own event while the class is under its limit, else summed up."""
         cls = key_class(r.key)
         if r.rate_limited:  # a flood: never one event per message
-            self._limited[cls] += 1
-            self.rejections_summed += 1
+            self._rate_limited[cls] += 1
+            self._rate_limited_total += 1
             return
         detail = {"key": r.key, "bytes": r.size, "seq": r.seq}
-        self._limit(cls, f"rejected input on {r.key}", r.reason, detail, now)
+        self.limited.put(cls, now, "rejected", f"rejected input on {r.key}", r.reason, detail)
 
     def refused(self, cls: str, message: str, reason: str, detail: dict[str, Any], now: float) -> None:
         """A valid input the lifecycle does not allow now: limited like a rejection, in its own class."""
-        self._limit(f"{cls} refused", message, reason, detail, now)
-
-    def _limit(self, cls: str, message: str, reason: str, detail: dict[str, Any], now: float) -> None:
-        bucket = self._buckets.get(cls)
-        if bucket is None:
-            bucket = self._buckets[cls] = _Bucket(now)
-        if bucket.take(now):
-            self.events.put("rejected", message, reason=reason, detail=detail)
-            return
-        self._summed.setdefault(cls, Counter())[reason.split(":", 1)[0][:80]] += 1
-        self.rejections_summed += 1
+        self.limited.put(f"{cls} refused", now, "rejected", message, reason, detail)
 
     def estop(self, seq: int, state: str, now: float) -> None:
         """An estop: the first of a cycle is announced, the others of a flood summed up."""
-        bucket = self._buckets.get("estop")
-        if bucket is None:
-            bucket = self._buckets["estop"] = _Bucket(now)
-        if self._estop_this_cycle or not bucket.take(now):
+        if self._estop_this_cycle or not self._estops.take(now):
             self._estops_summed += 1
             return
         self._estop_this_cycle = True
@@ -133,29 +107,19 @@ class Reporter:
     def flush(self, now: float) -> None:
         """End of a cycle's inputs: publish the summaries that are due."""
         self._estop_this_cycle = False
-        if now - self._summary_at < SUMMARY_S:
-            return
-        if not (self._limited or self._summed or self._estops_summed):
+        self.limited.flush(now)
+        if not (self._rate_limited or self._estops_summed) or now - self._summary_at < SUMMARY_S:
             return
         self._summary_at = now
-        for cls, n in self._limited.items():
+        for cls, n in self._rate_limited.items():
             self.events.put(
                 "rejected",
                 f"{n} messages rejected by the rate limit",
                 reason="rate limit",
                 detail={"count": n, "key_class": cls},
             )
-        for cls, reasons in self._summed.items():
-            n = sum(reasons.values())
-            self.events.put(
-                "rejected",
-                f"{n} more rejected on …/{cls} (over {REJECT_RATE:g} rejection events/s)",
-                reason="too many rejections",
-                detail={"count": n, "key_class": cls, "reasons": dict(reasons.most_common(10))},
-            )
         if self._estops_summed:
             n = self._estops_summed
             self.events.put("info", f"{n} more estops in the last second", reason="estop", detail={"count": n})
-        self._limited.clear()
-        self._summed.clear()
+        self._rate_limited.clear()
         self._estops_summed = 0
