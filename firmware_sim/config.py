@@ -8,15 +8,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field, field_validator
+from pydantic import Field
 
 from firmware_sim.world.plant import PlantParams
 from youbot_hil.infra.canbus import CanConfig
+from youbot_hil.infra.eds_paths import DriveEds, PoseEds
 from youbot_hil.infra.logs import LoggingConfig
-from youbot_hil.infra.settings import ConfigPath, DataPath, Section, data_file, load_config
+from youbot_hil.infra.settings import ConfigPath, Section, data_file, load_config
 from youbot_hil.infra.zenoh_session import ZenohConfig
-from youbot_hil.protocol.eds import DRIVE_OBJECTS, POSE_OBJECTS, load_eds
-from youbot_hil.protocol.youbot import POSE_NODE_ID
 
 
 class PoseSensorConfig(Section):
@@ -31,8 +30,8 @@ class EmulatorConfig(Section):
 
     robot: str = Field("youbot1", pattern=r"^[A-Za-z0-9_-]{1,64}$")
     can: CanConfig = CanConfig()
-    drive_eds: DataPath = data_file("youbot_drive.eds")
-    pose_eds: DataPath = data_file("youbot_pose_sensor.eds")
+    drive_eds: DriveEds = data_file("youbot_drive.eds")
+    pose_eds: PoseEds = data_file("youbot_pose_sensor.eds")
     physics_hz: float = Field(1000.0, ge=100.0, le=20_000.0, description="physics step rate, independent of SYNC")
     space_replies: bool = Field(False, description="release replies one frame time apart, as a real bus would")
     handshake_quiet_s: float = Field(0.1, ge=0.0, le=5.0, description="socketcand hub: quiet time after rawmode")
@@ -50,18 +49,6 @@ class EmulatorConfig(Section):
     )
     rt_priority: int = Field(70, ge=1, le=99, description="below the daemon's loop (80)")
     logging: LoggingConfig = LoggingConfig()
-
-    @field_validator("drive_eds")
-    @classmethod
-    def _drive_eds(cls, v: Path) -> Path:
-        load_eds(v, 1, DRIVE_OBJECTS)  # EdsError (a ValueError) with the file and the reason
-        return v
-
-    @field_validator("pose_eds")
-    @classmethod
-    def _pose_eds(cls, v: Path) -> Path:
-        load_eds(v, POSE_NODE_ID, POSE_OBJECTS)
-        return v
 
 
 def load_emulator_config(path: Path | None, robot: str | None = None, bus: str | None = None) -> EmulatorConfig:

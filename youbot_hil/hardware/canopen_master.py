@@ -13,15 +13,15 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Iterable
-from pathlib import Path
 
 import canopen
 import structlog
 from canopen import objectdictionary as odmod
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, model_validator
 
 from youbot_hil.hardware.interface import NodeIdentity
-from youbot_hil.infra.settings import DataPath, Section, data_file
+from youbot_hil.infra.eds_paths import DriveEds, PoseEds
+from youbot_hil.infra.settings import Section, data_file
 from youbot_hil.protocol.canopen import NMT_COB, RPDO_BASE, TPDO_BASE, NmtCommand, Send, SendOnlyNetwork
 from youbot_hil.protocol.eds import DRIVE_OBJECTS, POSE_OBJECTS, load_eds
 from youbot_hil.protocol.pdo import DRIVE_RPDOS, DRIVE_TPDOS, POSE_TPDOS
@@ -38,8 +38,8 @@ MODE_CSV = 9
 class CanopenConfig(Section):
     """CANopen network management: EDS files, heartbeats, boot-up, SDO."""
 
-    drive_eds: DataPath = Field(data_file("youbot_drive.eds"), description="EDS of the 9 drives")
-    pose_eds: DataPath = Field(data_file("youbot_pose_sensor.eds"), description="EDS of the pose sensor")
+    drive_eds: DriveEds = Field(data_file("youbot_drive.eds"), description="EDS of the 9 drives")
+    pose_eds: PoseEds = Field(data_file("youbot_pose_sensor.eds"), description="EDS of the pose sensor")
     master_heartbeat_ms: int = Field(50, ge=10, le=10_000, description="the master's own heartbeat (node 0x7F)")
     node_heartbeat_ms: int = Field(50, ge=10, le=10_000, description="0x1017 written to every node")
     node_heartbeat_timeout_ms: int = Field(
@@ -51,18 +51,6 @@ class CanopenConfig(Section):
     boot_timeout_s: float = Field(5.0, gt=0.0, le=120.0, description="wait for each node's boot-up after NMT reset")
     sdo_timeout_s: float = Field(0.5, gt=0.0, le=10.0)
     enable_timeout_s: float = Field(1.0, gt=0.0, le=30.0, description="wait for the CiA 402 state to follow")
-
-    @field_validator("drive_eds")
-    @classmethod
-    def _drive_eds(cls, v: Path) -> Path:
-        load_eds(v, 1, DRIVE_OBJECTS)  # EdsError (a ValueError) with the file and the reason
-        return v
-
-    @field_validator("pose_eds")
-    @classmethod
-    def _pose_eds(cls, v: Path) -> Path:
-        load_eds(v, POSE_NODE_ID, POSE_OBJECTS)
-        return v
 
     def object_dictionaries(self) -> dict[int, odmod.ObjectDictionary]:
         """Every node's object dictionary, from the two EDS files (parsed once)."""
