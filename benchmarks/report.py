@@ -13,11 +13,44 @@ from typing import Any
 
 import matplotlib
 
+from youbot_hil.hardware.canopen_master import CanopenConfig
+from youbot_hil.infra.canbus import CanConfig
+from youbot_hil.system.config import bus_budget
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-BITS_PER_CYCLE = 55 + 27 * 115 + 135 + 115  # SYNC, 27 six-byte PDOs, the pose's 8 + 6 bytes (ARCHITECTURE rule)
-HEARTBEAT_BITS_PER_S = 11 * 20 * 65  # 10 nodes + the master at 50 ms, one byte each
+STEP_COLS = [
+    ("median_us", "median (us)"),
+    ("p99_us", "p99 (us)"),
+    ("reference_median_us", "line-by-line reference median (us)"),
+    ("speedup_vs_reference", "speed-up"),
+    ("median_pct_of_period", "% of 5 ms"),
+    ("alloc_growth_bytes", "memory growth (bytes)"),
+]
+ZENOH_COLS = [
+    ("setpoint_to_bus_p50_ms", "p50 (ms)"),
+    ("setpoint_to_bus_p95_ms", "p95 (ms)"),
+    ("setpoint_to_bus_p99_ms", "p99 (ms)"),
+    ("setpoint_to_bus_max_ms", "max (ms)"),
+    ("matched", "setpoints"),
+    ("telemetry_drop_pct", "telemetry lost %"),
+]
+HOSTILE_COLS = [
+    ("run", "run"),
+    ("crashes", "crashes"),
+    ("motion_mm", "motion (mm)"),
+    ("daemon_rss_mb", "daemon RSS growth (MB)"),
+    ("record_rss_mb", "recorder RSS growth (MB)"),
+    ("record_rss_settled_mb", "recorder, once its inbox is full (MB)"),
+    ("status_rtt_p50_periods", "status p50 (periods)"),
+    ("status_rtt_p99_periods", "status p99 (periods)"),
+    ("skipped_periods", "skipped periods"),
+    ("floor_skipped_periods", "floor's skipped periods"),
+    ("sent", "sent"),
+    ("rejected", "rejected"),
+    ("inbound_dropped", "dropped at the inbound rings"),
+]
 ACCURACY_COLS = [
     ("controller", "controller"),
     ("mode", "mode"),
@@ -90,6 +123,29 @@ def _bar(path: Path, labels: list[str], series: dict[str, list[float]], ylabel: 
     plt.close(fig)
 
 
+def _hostile(out: list[str], results: Path) -> None:
+    """The hostile-sender runs, quiet and attacked, and their goals (issue 11)."""
+    r = _section(out, results, "hostile", "A hostile sender against the active robot")
+    if not r:
+        return
+    rows = []
+    for name in ("quiet", "attack"):
+        run = r[name]
+        rss, settled = run["rss_growth_mb"], run["rss_growth_after_settling_mb"]
+        rows.append(
+            {**run, "run": name, "daemon_rss_mb": rss["daemon"], "record_rss_mb": rss["record"],
+             "record_rss_settled_mb": settled["record"]}
+        )  # fmt: skip
+    out.append(
+        f"{r['seconds']:g} s each, 200 Hz, emulator + daemon + recorder as deployed (SCHED_FIFO, the units' "
+        "nice values); the attacker is a plain zenoh client (`youbot_hil/bench/hostile_sender.py`, no "
+        "youbot_hil import) sending schema-generated and mutated payloads, nesting bombs, duplicate keys, "
+        "coercions, huge and binary payloads and floods at full speed, niced on this same 2-core machine.\n\n"
+    )
+    out.append(_table(rows, HOSTILE_COLS))
+    out.append("\n" + "\n".join(f"- {goal}: **{_f(ok)}**" for goal, ok in r["goals"].items()) + "\n")
+
+
 def generate(results: Path, docs: Path) -> Path:
     """Write docs/results.md (and its figures in docs/img/)."""
     out = [
@@ -102,19 +158,7 @@ def generate(results: Path, docs: Path) -> Path:
 
     r = _section(out, results, "step", "Controller step (STKF + FREN + SMC + pseudo-inverse)")
     if r:
-        out.append(
-            _table(
-                [r],
-                [
-                    ("median_us", "median (us)"),
-                    ("p99_us", "p99 (us)"),
-                    ("reference_median_us", "line-by-line reference median (us)"),
-                    ("speedup_vs_reference", "speed-up"),
-                    ("median_pct_of_period", "% of 5 ms"),
-                    ("alloc_growth_bytes", "memory growth (bytes)"),
-                ],
-            )
-        )
+        out.append(_table([r], STEP_COLS))
         out.append(f"\nGoal: at least 2x the reference, median under 50 us, no growth: **{_f(r['pass'])}**.\n")
 
     res = _section(out, results, "accuracy_offline", "Accuracy on the paper's circle, offline (the model, no bus)")
@@ -207,7 +251,7 @@ def generate(results: Path, docs: Path) -> Path:
         names = sorted({n for r in runs for n in r["processes"]})
         out.append(_table(cpu_rows, [("run", "run")] + [(n, n) for n in names]))
         if "highest_rate_that_holds" in res:
-            bus_hz = (1e6 - HEARTBEAT_BITS_PER_S) / BITS_PER_CYCLE
+            bus_hz = bus_budget(CanopenConfig(), CanConfig()).ceiling_hz()
             out.append(
                 f"\nHighest rate tried (250, 300, 333 Hz) at which the software holds the jitter and PDO goals: "
                 f"**{_f(res['highest_rate_that_holds'])} Hz**. The socketcand hub does not enforce bit timing; "
@@ -231,37 +275,25 @@ def generate(results: Path, docs: Path) -> Path:
         out.append("\n![jitter ratio](img/jitter_ratio.png)\n")
 
     out.append("## Bus load against the computed budget\n")
+    budget = bus_budget(CanopenConfig(), CanConfig())  # the shipped EDS files' PDO plan, the daemon's own check
     out.append(
-        f"Computed with the PDO plan (ARCHITECTURE rule, worst-case stuffing): {BITS_PER_CYCLE} bits per cycle "
-        f"plus {HEARTBEAT_BITS_PER_S / 1e3:.1f} kbit/s of heartbeats: "
-        f"{100 * (BITS_PER_CYCLE * 200 + HEARTBEAT_BITS_PER_S) / 1e6:.1f} % at 200 Hz; 80 % is reached at "
-        f"{(0.8e6 - HEARTBEAT_BITS_PER_S) / BITS_PER_CYCLE:.0f} Hz, 100 % at "
-        f"{(1e6 - HEARTBEAT_BITS_PER_S) / BITS_PER_CYCLE:.0f} Hz.\n"
+        f"Computed with the PDO plan (ARCHITECTURE rule, worst-case stuffing): {budget.bits_per_cycle} bits per "
+        f"cycle plus {budget.heartbeat_bits_per_s / 1e3:.1f} kbit/s of heartbeats: {budget.load_pct(200.0):.1f} % "
+        f"at 200 Hz; 80 % is reached at {budget.ceiling_hz(80.0):.0f} Hz, 100 % at {budget.ceiling_hz():.0f} Hz.\n"
     )
     r = _section(out, results, "firmware_sim", None)
     if r:
         out.append(_flat_table(r))
     r = _section(out, results, "zenoh", "Setpoint to bus, and telemetry loss (Zenoh)")
     if r:
-        out.append(
-            _table(
-                [r],
-                [
-                    ("setpoint_to_bus_p50_ms", "p50 (ms)"),
-                    ("setpoint_to_bus_p95_ms", "p95 (ms)"),
-                    ("setpoint_to_bus_p99_ms", "p99 (ms)"),
-                    ("setpoint_to_bus_max_ms", "max (ms)"),
-                    ("matched", "setpoints"),
-                    ("telemetry_drop_pct", "telemetry lost %"),
-                ],
-            )
-        )
+        out.append(_table([r], ZENOH_COLS))
         g = r["goal"]
         out.append(
             f"\nGoal at 200 Hz: p50 <= {g['p50_max_ms']:.1f} ms, p95 <= {g['p95_max_ms']:.1f} ms, 0 % lost: "
             f"**{_f(r['pass'])}**. From put to the first RPDO that carries the new setpoint's effect; RPDOs "
             "leave once per cycle, so half a period is the expected wait by construction.\n"
         )
+    _hostile(out, results)
     r = _section(out, results, "record", "Recorder")
     if r:
         out.append(_flat_table(r))

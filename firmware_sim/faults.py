@@ -92,9 +92,12 @@ class FaultInjector:
             raise FaultError(f"{fault.fault} needs node in {allowed}")
         return fault.node
 
-    def _value(self, fault: SimFault) -> float:
+    def _value(self, fault: SimFault, bounds: tuple[float, float, str] | None = None) -> float:
+        """The fault's value; with bounds (low, high, what it is), checked to lie in them."""
         if fault.value is None:
             raise FaultError(f"{fault.fault} needs a value")
+        if bounds is not None and not bounds[0] <= fault.value <= bounds[1]:
+            raise FaultError(f"{fault.fault} value is {bounds[2]} in [{bounds[0]:g}, {bounds[1]:g}]")
         return fault.value
 
     def apply(self, fault: SimFault, now: float) -> str:
@@ -134,9 +137,7 @@ class FaultInjector:
             desc = f"pose noise +{spike * 1e3:.2f} mm for {duration:.3f} s"
             undo = lambda: None  # noqa: E731 - it ends by itself, as a dropout does
         elif kind == "frame_loss":
-            p = self._value(fault)
-            if not 0.0 <= p <= 1.0:
-                raise FaultError("frame_loss value is a probability in [0, 1]")
+            p = self._value(fault, (0.0, 1.0, "a probability"))
             if fault.node is not None and fault.node not in all_nodes:
                 raise FaultError(f"frame_loss node must be in {all_nodes}")
             self.frame_loss = p
@@ -144,23 +145,17 @@ class FaultInjector:
             desc = f"frame loss p = {p}" + (f" on node {fault.node}" if fault.node is not None else "")
             undo = lambda: setattr(self, "frame_loss", 0.0)  # noqa: E731
         elif kind == "extra_latency":
-            s = self._value(fault)
-            if not 0.0 <= s <= 1.0:
-                raise FaultError("extra_latency value is seconds in [0, 1]")
+            s = self._value(fault, (0.0, 1.0, "seconds"))
             self.extra_latency_s = s
             desc = f"extra latency {s * 1e3:.1f} ms on every reply"
             undo = lambda: setattr(self, "extra_latency_s", 0.0)  # noqa: E731
         elif kind == "link_change":
-            scale = self._value(fault)
-            if not 0.5 <= scale <= 2.0:
-                raise FaultError("link_change value is a scale in [0.5, 2]")
+            scale = self._value(fault, (0.5, 2.0, "a scale"))
             robot.set_link_scale(scale)
             desc = f"arm links scaled by {scale}"
             undo = lambda: robot.set_link_scale(1.0)  # noqa: E731
         elif kind == "payload":
-            kg = self._value(fault)
-            if not 0.0 <= kg <= 10.0:
-                raise FaultError("payload value is kg in [0, 10]")
+            kg = self._value(fault, (0.0, 10.0, "kg"))
             robot.set_payload(kg)
             desc = f"payload {kg} kg"
             undo = lambda: robot.set_payload(0.0)  # noqa: E731

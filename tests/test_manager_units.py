@@ -179,3 +179,29 @@ def test_limited_events_publish_a_burst_then_the_rate_and_sum_up_the_rest() -> N
 class _Quiet:
     def __getattr__(self, name: str) -> object:
         return lambda *a, **k: None
+
+
+def test_the_emulated_drive_follows_the_cia402_device_control_commands() -> None:
+    """Controlwords by their CiA 402 bit patterns, including the ones the master never sends."""
+    from firmware_sim.nodes.power_drive import PowerDriveSystem
+    from youbot_hil.protocol.cia402 import State
+
+    def after(start: State, *cws: int, option: int = 2) -> State:
+        pds = PowerDriveSystem(option)
+        pds.state = start
+        for cw in cws:
+            pds.controlword(cw)
+        return pds.state
+
+    assert after(State.SWITCH_ON_DISABLED, 0x06, 0x07, 0x0F) is State.OPERATION_ENABLED  # 2, 3, 4
+    assert after(State.SWITCH_ON_DISABLED, 0x0E) is State.READY_TO_SWITCH_ON  # shutdown ignores bit 3
+    assert after(State.SWITCH_ON_DISABLED, 0x86) is State.SWITCH_ON_DISABLED  # bit 7 set: no shutdown
+    assert after(State.OPERATION_ENABLED, 0x07) is State.SWITCHED_ON  # 5, disable operation
+    assert after(State.OPERATION_ENABLED, 0x06) is State.READY_TO_SWITCH_ON  # 8
+    assert after(State.OPERATION_ENABLED, 0x0D) is State.SWITCH_ON_DISABLED  # 9, bit 1 low
+    assert after(State.OPERATION_ENABLED, 0x0B) is State.QUICK_STOP_ACTIVE  # 11, bit 2 low
+    assert after(State.QUICK_STOP_ACTIVE, 0x0F) is State.QUICK_STOP_ACTIVE  # option 2: no way back
+    assert after(State.QUICK_STOP_ACTIVE, 0x0F, option=5) is State.OPERATION_ENABLED  # 16
+    assert after(State.QUICK_STOP_ACTIVE, 0x00) is State.SWITCH_ON_DISABLED  # 12
+    assert after(State.FAULT, 0x0F, 0x80) is State.SWITCH_ON_DISABLED  # 15 on the rising edge only
+    assert after(State.FAULT, 0x80) is State.SWITCH_ON_DISABLED

@@ -8,6 +8,8 @@ Disabled, 5/6 stay in Quick Stop Active. Pure logic: the drive node feeds it and
 
 from __future__ import annotations
 
+import enum
+
 from youbot_hil.protocol.cia402 import (
     CW_ENABLE_VOLTAGE,
     CW_FAULT_RESET,
@@ -19,6 +21,48 @@ from youbot_hil.protocol.cia402 import (
     SW_WARNING,
     State,
 )
+
+
+class Command(enum.Enum):
+    """Controlword commands (CiA 402 table "device control commands"); disable operation is switch on."""
+
+    DISABLE_VOLTAGE = "disable voltage"
+    QUICK_STOP = "quick stop"
+    SHUTDOWN = "shutdown"
+    SWITCH_ON = "switch on"
+    ENABLE_OPERATION = "enable operation"
+
+
+def command(cw: int) -> Command | None:
+    """The command a controlword gives (bits 7, 3, 2, 1, 0); None for none (e.g. a fault reset)."""
+    if not cw & CW_ENABLE_VOLTAGE:
+        return Command.DISABLE_VOLTAGE
+    if not cw & CW_QUICK_STOP:  # active low
+        return Command.QUICK_STOP
+    if cw & 0x87 == 0x06:
+        return Command.SHUTDOWN
+    return {0x07: Command.SWITCH_ON, 0x0F: Command.ENABLE_OPERATION}.get(cw & 0x8F)
+
+
+S, C = State, Command
+#: (state, command) -> next state; the comment is the transition's number in CiA 402 figure 10
+TRANSITIONS: dict[tuple[State, Command], State] = {
+    (S.SWITCH_ON_DISABLED, C.SHUTDOWN): S.READY_TO_SWITCH_ON,  # 2
+    (S.READY_TO_SWITCH_ON, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 7
+    (S.READY_TO_SWITCH_ON, C.QUICK_STOP): S.SWITCH_ON_DISABLED,  # 7
+    (S.READY_TO_SWITCH_ON, C.SWITCH_ON): S.SWITCHED_ON,  # 3
+    (S.READY_TO_SWITCH_ON, C.ENABLE_OPERATION): S.SWITCHED_ON,  # 3 (4 follows on the next 0x0F)
+    (S.SWITCHED_ON, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 10
+    (S.SWITCHED_ON, C.QUICK_STOP): S.SWITCH_ON_DISABLED,  # 10
+    (S.SWITCHED_ON, C.SHUTDOWN): S.READY_TO_SWITCH_ON,  # 6
+    (S.SWITCHED_ON, C.ENABLE_OPERATION): S.OPERATION_ENABLED,  # 4
+    (S.OPERATION_ENABLED, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 9
+    (S.OPERATION_ENABLED, C.QUICK_STOP): S.QUICK_STOP_ACTIVE,  # 11
+    (S.OPERATION_ENABLED, C.SHUTDOWN): S.READY_TO_SWITCH_ON,  # 8
+    (S.OPERATION_ENABLED, C.SWITCH_ON): S.SWITCHED_ON,  # 5 (disable operation)
+    (S.QUICK_STOP_ACTIVE, C.DISABLE_VOLTAGE): S.SWITCH_ON_DISABLED,  # 12
+    (S.QUICK_STOP_ACTIVE, C.ENABLE_OPERATION): S.OPERATION_ENABLED,  # 16, with quick stop option 5 or 6 only
+}
 
 
 class PowerDriveSystem:
@@ -47,42 +91,12 @@ class PowerDriveSystem:
                 self.state = State.SWITCH_ON_DISABLED
                 self.error_code = 0
             return
-        if st in (State.NOT_READY_TO_SWITCH_ON, State.FAULT_REACTION_ACTIVE):
-            return
-        enable_voltage = bool(cw & CW_ENABLE_VOLTAGE)
-        quick_stop = not (cw & CW_QUICK_STOP)  # active low
-        shutdown = (cw & 0x87) == 0x06
-        switch_on = (cw & 0x8F) == 0x07
-        enable_op = (cw & 0x8F) == 0x0F
-        if st is State.SWITCH_ON_DISABLED:
-            if shutdown:  # 2
-                self.state = State.READY_TO_SWITCH_ON
-        elif st is State.READY_TO_SWITCH_ON:
-            if not enable_voltage or quick_stop:  # 7
-                self.state = State.SWITCH_ON_DISABLED
-            elif switch_on or enable_op:  # 3 (and 3 + 4 in one go for 0x0F)
-                self.state = State.SWITCHED_ON
-        elif st is State.SWITCHED_ON:
-            if not enable_voltage or quick_stop:  # 10
-                self.state = State.SWITCH_ON_DISABLED
-            elif shutdown:  # 6
-                self.state = State.READY_TO_SWITCH_ON
-            elif enable_op:  # 4
-                self.state = State.OPERATION_ENABLED
-        elif st is State.OPERATION_ENABLED:
-            if not enable_voltage:  # 9
-                self.state = State.SWITCH_ON_DISABLED
-            elif quick_stop:  # 11
-                self.state = State.QUICK_STOP_ACTIVE
-            elif shutdown:  # 8
-                self.state = State.READY_TO_SWITCH_ON
-            elif switch_on:  # 5
-                self.state = State.SWITCHED_ON
-        elif st is State.QUICK_STOP_ACTIVE:
-            if not enable_voltage:  # 12
-                self.state = State.SWITCH_ON_DISABLED
-            elif enable_op and self.quick_stop_option >= 5:  # 16
-                self.state = State.OPERATION_ENABLED
+        cmd = command(cw)
+        nxt = TRANSITIONS.get((st, cmd)) if cmd is not None else None
+        if nxt is State.OPERATION_ENABLED and st is State.QUICK_STOP_ACTIVE and self.quick_stop_option < 5:
+            return  # 16 only where the quick stop stays in Quick Stop Active
+        if nxt is not None:
+            self.state = nxt
 
     def quick_stop(self) -> None:
         """A quick stop requested by the drive itself (e.g. its master fell silent)."""
