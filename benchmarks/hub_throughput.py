@@ -16,7 +16,6 @@ import dataclasses
 import json
 import logging
 import os
-import statistics
 import subprocess
 import sys
 import threading
@@ -27,21 +26,15 @@ from typing import Any
 import can
 
 from firmware_sim.bus.hub import SocketcandHub
+from youbot_hil.infra import procfs
+from youbot_hil.infra.stats import percentiles
 
 MARK_ID = 0x7FF  # sent once after the run: receivers stop at it
-CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
-
-
-def percentiles(values: list[float]) -> dict[str, float]:
-    if not values:
-        return {}
-    q = statistics.quantiles(values, n=100, method="inclusive")
-    return {"p50": q[49], "p99": q[98], "max": max(values)}
+    s = procfs.sample(pid)
+    return s.cpu_s if s is not None else float("nan")
 
 
 def role_hub(args: argparse.Namespace) -> None:
@@ -93,7 +86,7 @@ def role_rx(args: argparse.Namespace) -> None:
         latencies.append((now - int.from_bytes(msg.data, "little")) / 1e3)
     cpu = time.process_time() - cpu0
     bus.shutdown()
-    print(json.dumps({"frames": count, "latency_us": percentiles(latencies), "cpu_s": cpu}), flush=True)
+    print(json.dumps({"frames": count, "latency_us": percentiles(latencies, ""), "cpu_s": cpu}), flush=True)
 
 
 def role_tx(args: argparse.Namespace) -> None:
@@ -117,7 +110,7 @@ def role_tx(args: argparse.Namespace) -> None:
     time.sleep(0.5)  # let the last frames drain before the marker
     bus.send(can.Message(arbitration_id=MARK_ID, is_extended_id=False))
     bus.shutdown()
-    print(json.dumps({"sent": sent, "elapsed_s": elapsed, "deadline_late_us": percentiles(late)}), flush=True)
+    print(json.dumps({"sent": sent, "elapsed_s": elapsed, "deadline_late_us": percentiles(late, "")}), flush=True)
 
 
 def spawn(role: str, args: argparse.Namespace, port: int = 0) -> subprocess.Popen[str]:

@@ -19,6 +19,7 @@ import numpy as np
 
 from youbot_hil.bench.floor import Beside
 from youbot_hil.evaluation.topology import YOUBOT_HIL, Topology, free_port, wait_until
+from youbot_hil.infra.stats import percentiles
 from youbot_hil.tools.client import ToolClient
 
 
@@ -86,11 +87,11 @@ def run(n: int, rate: float, seconds: float) -> dict[str, Any]:
     per = {}
     for robot, late in states.items():
         a = np.asarray(late)
+        p = percentiles(a, "jitter", "_us", with_max=False)
         per[robot] = {
-            "jitter_p50_us": float(np.percentile(a, 50)),
-            "jitter_p99_us": float(np.percentile(a, 99)),
-            "ratio_p50": float(np.percentile(a, 50) / max(fl["jitter_p50_us"], 1e-9)),
-            "ratio_p99": float(np.percentile(a, 99) / max(fl["jitter_p99_us"], 1e-9)),
+            **p,
+            "ratio_p50": p["jitter_p50_us"] / max(fl["jitter_p50_us"], 1e-9),
+            "ratio_p99": p["jitter_p99_us"] / max(fl["jitter_p99_us"], 1e-9),
         }
     worst50 = max((v["ratio_p50"] for v in per.values()), default=float("inf"))
     worst99 = max((v["ratio_p99"] for v in per.values()), default=float("inf"))

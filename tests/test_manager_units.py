@@ -205,3 +205,15 @@ def test_the_emulated_drive_follows_the_cia402_device_control_commands() -> None
     assert after(State.QUICK_STOP_ACTIVE, 0x00) is State.SWITCH_ON_DISABLED  # 12
     assert after(State.FAULT, 0x0F, 0x80) is State.SWITCH_ON_DISABLED  # 15 on the rising edge only
     assert after(State.FAULT, 0x80) is State.SWITCH_ON_DISABLED
+
+
+def test_percentile_summaries_are_named_alike_everywhere() -> None:
+    from youbot_hil.infra.stats import percentiles
+
+    got = percentiles(range(1, 101), "jitter", "_us", (50, 99, 99.9))
+    assert got == pytest.approx(
+        {"jitter_p50_us": 50.5, "jitter_p99_us": 99.01, "jitter_p999_us": 99.901, "jitter_max_us": 100}
+    )
+    assert percentiles([3.0], "", "_ms", (99,), with_max=False) == {"p99_ms": 3.0}
+    empty = percentiles([], "rtt", with_max=True, empty=0.0)
+    assert empty == {"rtt_p50": 0.0, "rtt_p99": 0.0, "rtt_max": 0.0}

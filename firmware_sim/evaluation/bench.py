@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import select
 import statistics
@@ -39,12 +40,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from youbot_hil.infra import procfs
+from youbot_hil.infra.stats import percentiles
 from youbot_hil.protocol.bus_time import frame_bits
+from youbot_hil.protocol.canopen import (
+    EMCY_BASE,
+    NMT_COB,
+    RPDO_BASE,
+    SDO_RX_BASE,
+    SDO_TX_BASE,
+    SYNC_COB,
+    TPDO_BASE,
+    NmtCommand,
+)
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, NODE_ORDER, POSE_NODE_ID
 
-CLK_TCK = os.sysconf("SC_CLK_TCK")
-DRIVES = tuple(range(1, 10))
-POSE = 0x20
-TPDO_COBS = frozenset({0x180 + n for n in (*DRIVES, POSE)} | {0x280 + n for n in (*DRIVES, POSE)})
+DRIVES = DRIVE_NODE_IDS
+POSE = POSE_NODE_ID
+TPDO_COBS = frozenset(TPDO_BASE[i] + n for n in NODE_ORDER for i in (0, 1))
 TPDOS_PER_SYNC = len(TPDO_COBS)  # 20: two per drive, two from the pose sensor
 READY_TIMEOUT_S = 30.0
 WHEEL_TICKS_PER_S = 16_000  # about 1 rad/s at a wheel: the base turns its wheels during the run
@@ -53,27 +66,12 @@ WHEEL_TICKS_PER_S = 16_000  # about 1 rad/s at a wheel: the base turns its wheel
 # ---------------------------------------------------------------------- helpers
 
 
-def cpu_seconds(pid: int) -> float:
-    """utime + stime of a process, from /proc/PID/stat (fields 14 and 15)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
-
-
 def lateness_stats(late_s: Sequence[float], period_s: float) -> dict[str, float]:
     """p50/p99/max of wake-up lateness (ms) and the wake-ups later than one period."""
     if not late_s:
         return {}
-    ordered = sorted(late_s)
-
-    def q(p: float) -> float:
-        return 1e3 * ordered[min(len(ordered) - 1, int(p * len(ordered)))]
-
-    return {
-        "p50_ms": round(q(0.50), 3),
-        "p99_ms": round(q(0.99), 3),
-        "max_ms": round(1e3 * ordered[-1], 3),
-        "over_one_period": sum(1 for x in late_s if x > period_s),
-    }
+    ms = percentiles([1e3 * x for x in late_s], "", "_ms")
+    return {**{k: round(v, 3) for k, v in ms.items()}, "over_one_period": sum(1 for x in late_s if x > period_s)}
 
 
 def pdo_sizes(eds: Path, node_id: int, comm_base: int, map_base: int) -> list[int]:
@@ -238,7 +236,7 @@ class Driver:
         self.bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
         self.frames_total += 1
         self.bits_total += frame_bits(len(data))
-        if cob == 0x080:
+        if cob == SYNC_COB:
             self.syncs_sent += 1
 
     def _recv(self, timeout: float) -> Any:
@@ -252,11 +250,11 @@ class Driver:
 
     def _sdo(self, nid: int, request: bytes) -> bytes:
         """One SDO request and the node's reply (frames in between are counted and dropped)."""
-        self._send(0x600 + nid, request)
+        self._send(SDO_RX_BASE + nid, request)
         deadline = time.monotonic() + READY_TIMEOUT_S
         while (left := deadline - time.monotonic()) > 0:
             msg = self._recv(left)
-            if msg is not None and msg.arbitration_id == 0x580 + nid:
+            if msg is not None and msg.arbitration_id == SDO_TX_BASE + nid:
                 return bytes(msg.data)
         raise RuntimeError(f"node {nid}: no SDO reply")
 
@@ -266,7 +264,7 @@ class Driver:
             reply = self._sdo(nid, struct.pack("<BHBb3x", 0x2F, 0x6060, 0, 9))
             if reply[0] != 0x60:
                 raise RuntimeError(f"node {nid}: mode 9 refused: {reply.hex()}")
-        self._send(0x000, b"\x01\x00")
+        self._send(NMT_COB, bytes([NmtCommand.START, 0]))
 
     def barrier(self) -> None:
         """An SDO round trip: the emulator handles frames in order, so it has handled all sent before."""
@@ -275,7 +273,7 @@ class Driver:
     def _rpdos(self, k: int) -> None:
         cw = 0x06 if k < 10 else 0x0F  # shutdown, then enable operation
         for nid in DRIVES:
-            self._send(0x200 + nid, struct.pack("<Hi", cw, WHEEL_TICKS_PER_S if nid <= 4 else 0))
+            self._send(RPDO_BASE[0] + nid, struct.pack("<Hi", cw, WHEEL_TICKS_PER_S if nid <= 4 else 0))
 
     def run(self, cycles: int, on_cycle: dict[int, Any] | None = None, k0: int = 0) -> DriverResult:
         """cycles cycles; on_cycle[k] is called just before cycle k's SYNC (the window marks).
@@ -301,7 +299,7 @@ class Driver:
                 res.tpdo_total += 1
                 if replies >= 0:
                     replies += 1
-            elif 0x80 < cob < 0x100:
+            elif EMCY_BASE < cob < EMCY_BASE + 0x80:
                 res.emcy_frames += 1
             else:
                 res.other_frames += 1
@@ -326,7 +324,7 @@ class Driver:
             if on_cycle and k in on_cycle:
                 on_cycle[k]()
             counting = k in window
-            self._send(0x080)
+            self._send(SYNC_COB)
             self._rpdos(k0 + k)
             if counting:  # the driver's own frames are on the bus too
                 res.counted_bits += frame_bits(0) + len(DRIVES) * frame_bits(6)
@@ -403,7 +401,8 @@ def run_once(rate_hz: float, seconds: float, warmup_s: float, can_spec: str) -> 
 
         def mark(name: str) -> None:
             window[f"{name}_t"] = time.monotonic()
-            window[f"{name}_cpu"] = cpu_seconds(emu.pid)
+            cpu = procfs.sample(emu.pid)
+            window[f"{name}_cpu"] = cpu.cpu_s if cpu is not None else math.nan
             _tell(emu, "mark")
 
         floor = subprocess.Popen(

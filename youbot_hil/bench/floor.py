@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from youbot_hil.infra.clock import sleep_until
+from youbot_hil.infra.stats import percentiles
 
 
 def run(rate: float, seconds: float, fifo: bool) -> dict[str, float | int | str]:
@@ -48,12 +49,8 @@ def run(rate: float, seconds: float, fifo: bool) -> dict[str, float | int | str]
             overruns += 1
             deadline += missed * period
         deadline += period
-    p = np.percentile(late, [50, 99, 99.9])
     return {
-        "jitter_p50_us": float(p[0]),
-        "jitter_p99_us": float(p[1]),
-        "jitter_p999_us": float(p[2]),
-        "jitter_max_us": float(late.max()),
+        **percentiles(late, "jitter", "_us", (50, 99, 99.9)),
         "overruns": overruns,
         "skipped_periods": skipped,
         "cycles": n,

@@ -33,6 +33,7 @@ import zenoh
 from youbot_hil.bench.floor import Beside
 from youbot_hil.evaluation.topology import YOUBOT_HIL, Topology, wait_until
 from youbot_hil.infra import procfs, realtime
+from youbot_hil.infra.stats import percentiles
 from youbot_hil.tools.client import ToolClient
 
 SENDER = Path(__file__).with_name("hostile_sender.py")
@@ -133,8 +134,7 @@ def one_run(seconds: float, attack: bool, workdir: Path) -> dict[str, Any]:
             "motion_mm": float(np.max(np.linalg.norm(chi - chi[0], axis=1)) * 1e3) if len(chi) else math.nan,
             "rss_growth_mb": {n: _growth(rss0[n], rss1[n]) for n in procs},
             "rss_growth_after_settling_mb": {n: _growth(rss_settled[n], rss1[n]) for n in procs},
-            "status_rtt_p50_periods": float(np.percentile(rt, 50)) if len(rt) else math.nan,
-            "status_rtt_p99_periods": float(np.percentile(rt, 99)) if len(rt) else math.nan,
+            **percentiles(rt, "status_rtt", "_periods", with_max=False),
             "status_answers": len(rt),
             "skipped_periods": after["counters"]["skipped_periods"] - before["counters"]["skipped_periods"],
             "floor_skipped_periods": fl["skipped_periods"],

@@ -19,14 +19,8 @@ import numpy as np
 from youbot_hil.bench.floor import Beside
 from youbot_hil.evaluation.topology import Topology, wait_until
 from youbot_hil.infra import procfs
+from youbot_hil.infra.stats import percentiles
 from youbot_hil.tools.client import ToolClient
-
-
-def _percentiles(x: np.ndarray) -> dict[str, float]:
-    if len(x) == 0:
-        return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}
-    p = np.percentile(x, [50, 99, 99.9])
-    return {"p50": float(p[0]), "p99": float(p[1]), "p999": float(p[2]), "max": float(x.max())}
 
 
 def run(
@@ -88,7 +82,7 @@ def run(
         topo.stop_all()
     tracked = [s for s in states if s["lifecycle"] == "active"]
     late = np.array([s["late_us"] for s in tracked])
-    j = _percentiles(late)
+    j = percentiles(late, "", qs=(50, 99, 99.9), empty=0.0)
     ks = [s["k"] for s in tracked]
     received = len(ks)
     expected = (max(ks) - min(ks) + 1) if ks else 0
@@ -115,7 +109,7 @@ def run(
             if tracked
             else 0.0,
             "compute_p50_us": float(np.median([s["compute_us"] for s in tracked])) if tracked else 0.0,
-            "compute_p99_us": float(np.percentile([s["compute_us"] for s in tracked], 99)) if tracked else 0.0,
+            **percentiles([s["compute_us"] for s in tracked], "compute", "_us", (99,), with_max=False, empty=0.0),
             "telemetry_received": received,
             "telemetry_expected": expected,
             "telemetry_drop_pct": 100.0 * (1 - received / expected) if expected else 0.0,

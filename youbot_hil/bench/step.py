@@ -19,6 +19,7 @@ import numpy as np
 
 from youbot_hil.bench.reference_step import ReferenceStep
 from youbot_hil.control.controller import ControllerParams, TaskSpaceController
+from youbot_hil.infra.stats import percentiles
 
 TS = 0.005
 ALLOC_STEPS = 5000  #: steps the allocation check runs: a warm-up and three windows
@@ -86,9 +87,9 @@ def run(steps: int = 20_000, block: int = 500, seed: int = 0) -> dict[str, Any]:
         "benchmark": "step",
         "steps": steps,
         "median_us": median,
-        "p99_us": float(np.percentile(f, 99)),
+        **percentiles(f, "", "_us", (99,), with_max=False),
         "reference_median_us": ref_median,
-        "reference_p99_us": float(np.percentile(r, 99)),
+        **percentiles(r, "reference", "_us", (99,), with_max=False),
         "speedup_vs_reference": ref_median / median,
         "period_us": TS * 1e6,
         "median_pct_of_period": 100.0 * median / (TS * 1e6),

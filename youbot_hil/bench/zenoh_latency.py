@@ -22,6 +22,7 @@ import zenoh
 
 from youbot_hil.bench.bus_observer import BusObserver
 from youbot_hil.evaluation.topology import Topology, wait_until
+from youbot_hil.infra.stats import percentiles
 from youbot_hil.tools.client import ToolClient
 
 
@@ -85,13 +86,9 @@ def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Pat
     ks = [m["k"] for m in msgs]
     expected = max(ks) - min(ks) + 1 if ks else 0
     a = np.asarray(lat)
-    p = np.percentile(a, [50, 95, 99]) if len(a) else [np.nan] * 3
     out.update(
         {
-            "setpoint_to_bus_p50_ms": float(p[0]),
-            "setpoint_to_bus_p95_ms": float(p[1]),
-            "setpoint_to_bus_p99_ms": float(p[2]),
-            "setpoint_to_bus_max_ms": float(a.max()) if len(a) else None,
+            **percentiles(a, "setpoint_to_bus", "_ms", (50, 95, 99)),
             "matched": len(lat),
             "period_ms": period * 1e3,
             "telemetry_drop_pct": 100.0 * (1 - len(ks) / expected) if expected else None,
@@ -99,6 +96,9 @@ def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Pat
         }
     )
     out["pass"] = bool(
-        len(a) and p[0] <= period * 1e3 / 2 + 1.0 and p[1] <= period * 1e3 + 2.0 and out["telemetry_drop_pct"] == 0.0
+        len(a)
+        and out["setpoint_to_bus_p50_ms"] <= period * 1e3 / 2 + 1.0
+        and out["setpoint_to_bus_p95_ms"] <= period * 1e3 + 2.0
+        and out["telemetry_drop_pct"] == 0.0
     )
     return out

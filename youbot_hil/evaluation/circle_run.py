@@ -19,6 +19,7 @@ import numpy as np
 from youbot_hil.evaluation.analysis import last_lap, tracking_metrics
 from youbot_hil.evaluation.history import recorded_run
 from youbot_hil.evaluation.topology import Topology, wait_until
+from youbot_hil.infra.stats import percentiles
 from youbot_hil.record.reader import Recording
 from youbot_hil.tools.client import ToolClient, ToolError
 
@@ -124,9 +125,7 @@ def run(spec: CircleRun, progress: Progress | None = None) -> dict[str, Any]:
         "cycles": int(status["counters"]["cycles"]),
         "overruns": int(status["counters"]["overruns"]),
         "skipped_periods": int(status["counters"]["skipped_periods"]),
-        "jitter_p50_us": float(np.percentile(lat, 50)),
-        "jitter_p99_us": float(np.percentile(lat, 99)),
-        "jitter_max_us": float(lat.max()),
+        **percentiles(lat, "jitter", "_us"),
         "bus_load_pct": float(np.median(truth_load)) if truth_load else None,
         "recording": str(mcap),
         "frames_recorded": _can_frames(mcap),

@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from youbot_hil.infra.stats import percentiles
+
 
 @dataclass
 class TimingSummary:
@@ -71,18 +73,9 @@ class LoopStats:
         m = min(self.n, self.window)
         if m == 0:
             return TimingSummary(0, 0, 0, 0, 0, 0, 0, 0, 0)
-        j, c, lat = np.abs(self.jitter[:m]), self.compute[:m], self.latency[:m]
-        pj = np.percentile(j, [50, 99, 99.9])
-        pc = np.percentile(c, [50, 99])
-        pl = np.percentile(lat, [50, 99])
         return TimingSummary(
-            float(pj[0]),
-            float(pj[1]),
-            float(pj[2]),
-            float(j.max()),
-            float(pc[0]),
-            float(pc[1]),
-            float(pl[0]),
-            float(pl[1]),
-            m,
+            **percentiles(np.abs(self.jitter[:m]), "jitter", "_us", (50, 99, 99.9)),
+            **percentiles(self.compute[:m], "compute", "_us", with_max=False),
+            **percentiles(self.latency[:m], "latency", "_us", with_max=False),
+            samples=m,
         )
