@@ -17,7 +17,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import can
@@ -51,7 +51,6 @@ class EmulatorStats:
     malformed: int = 0
     tx_errors: int = 0
     sdo_requests: int = 0
-    by_kind: dict[str, int] = field(default_factory=dict)
 
 
 class Emulator:
@@ -195,12 +194,11 @@ class Emulator:
         """One iteration: advance time, wait for frames up to max_wait, handle what came."""
         now = self.clock()
         self._advance(now)
-        # Physics catches up in fixed dt steps whenever the loop runs (_advance), so it needs no wake-up
-        # of its own: sleep until a frame comes, a reply or a node or fault timer is due, or max_wait
-        # passes. The loop used to wake at every physics step (1000/s), which cost more CPU than the
-        # physics itself (firmware-sim bench at 200 Hz: about 25 % -> 22 % of a core). Heartbeats and
-        # consumer timeouts keep their exact times; a fault the physics detects (joint limit, stuck
-        # encoder) is reported at the next wake-up: the next frame (every SYNC) or max_wait at the latest.
+        # Physics catches up whenever the loop runs (_advance), so it needs no wake-up of its own (a
+        # wake-up per physics step would cost more CPU than the physics): sleep until a frame comes, a
+        # reply or a node or fault timer is due, or max_wait passes. Heartbeats and consumer timeouts
+        # keep their exact times; a fault the physics detects (joint limit, stuck encoder) is reported
+        # at the next wake-up: the next frame (every SYNC) or max_wait at the latest.
         wake = self._out[0][0] if self._out else math.inf
         for node in self.nodes.values():
             if node.alive:

@@ -87,7 +87,10 @@ def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
                 link.flush(now)
     finally:
         s = emu.stats
-        log.info("stopping", frames_rx=s.frames_rx, frames_tx=s.frames_tx, syncs=s.syncs, dropped=s.dropped)
+        log.info(
+            "stopping", frames_rx=s.frames_rx, frames_tx=s.frames_tx, syncs=s.syncs, dropped=s.dropped,
+            sdo_requests=s.sdo_requests, malformed=s.malformed, tx_errors=s.tx_errors,
+        )  # fmt: skip
         if link is not None:
             link.close()
         if session is not None:

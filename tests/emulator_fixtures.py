@@ -15,7 +15,7 @@ the master's heartbeat); the master's bus receives those too, so they are in the
 
 Waits are liveness guards (a condition must become true within ``LIVENESS_S``), never timing
 assertions; the few protocol timings the tests check (heartbeat period, consumer timeout) carry their
-own tolerances for the VM stalls described in ENVIRONMENT.md.
+own tolerances for the VM stalls described in docs/notes/vcan-vm.md.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ def test_bench_reports_every_frame_and_the_expected_bus_load() -> None:
     # the PDO layout of the EDS files: SYNC + 9 x (RPDO 6 + TPDO 6 + TPDO 6 bytes) + pose 8 + 6 bytes
     assert r["expected_bits_per_cycle"] == 55 + 27 * 115 + 135 + 115
     assert r["expected_bus_load_pct"] == round(100 * 3410 * RATE / 1e6, 2)
-    # the emulator's meter counted every frame on the bus, with the bits of ARCHITECTURE.md's formula
+    # the emulator's meter counted every frame on the bus, with the bits of docs/architecture.md's formula
     assert r["meter_frames_total"] == r["bus_frames_total"]
     assert r["meter_bits_total"] == r["bus_bits_total"]
     assert r["cycles_in_window"] == cycles

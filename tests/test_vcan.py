@@ -5,7 +5,7 @@ tools and fault injections; each scenario is checked from the MCAP recording (th
 frames and the events in it), and reports the time from the fault to the first quick-stop
 frame on the bus against its configured limit. Runs natively where the kernel has vcan, else
 inside a VM (tests/vcan_tier.py); in the VM (YOUBOT_HIL_VM=1) the stack runs at 10 Hz with
-wide limits: TCG emulation is 10-35x slower and its timing means nothing (ENVIRONMENT.md).
+wide limits: TCG emulation is 10-35x slower and its timing means nothing (docs/notes/vcan-vm.md).
 """
 
 from __future__ import annotations

@@ -8,12 +8,12 @@ Three processes, all on loopback:
 * the driver (this process): SDO mode 9 to every drive, NMT start, then per cycle a SYNC and the nine
   drives' RPDOs on absolute deadlines, counting the TPDO replies that arrive before the next SYNC;
 * the floor: a process that only sleeps to the same deadlines, for the machine's own scheduling noise
-  (ENVIRONMENT.md: a timing goal here is a ratio against a floor measured in the same run).
+  (docs/notes/vcan-vm.md: a timing goal here is a ratio against a floor measured in the same run).
 
 Reported: ``cpu_pct`` of the emulator process (utime + stime from /proc over the measured window, percent
 of one core), ``missed_sync`` (SYNCs answered by fewer than the expected 20 TPDOs before the next SYNC),
 ``bus_load_pct`` (the emulator's meter: the median of its 1 s readings in the window) beside the load
-computed from the EDS PDO layout with ARCHITECTURE.md's frame formula (worst-case stuffing, as the meter
+computed from the EDS PDO layout with the frame formula of docs/architecture.md (worst-case stuffing, as the meter
 counts, and without stuff bits), the load from the frames the driver counted, and the driver's and the
 floor's wake-up lateness. A missed SYNC here is mostly a VM stall: ``missed_sync_vs_floor`` relates it to
 the floor's wake-ups later than one period (an 80 ms stall costs 16 cycles at 200 Hz, to either).
@@ -439,6 +439,7 @@ def run_once(rate_hz: float, seconds: float, warmup_s: float, can_spec: str) -> 
         "tpdo_in_time": res.tpdo_in_time,
         "tpdo_total": res.tpdo_total,
         "emcy_frames": res.emcy_frames,
+        "other_frames": res.other_frames,
         "cpu_pct": round(100.0 * (window["end_cpu"] - window["start_cpu"]) / wall, 2),
         "driver_cpu_pct": round(100.0 * driver_cpu / wall, 2),
         "bus_load_pct": round(statistics.median(in_window), 2) if in_window else None,

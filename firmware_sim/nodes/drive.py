@@ -132,8 +132,8 @@ class DriveNode(SlaveNode):
         elif key == (0x60FF, 0):
             self.target_ticks = value
         elif key == (0x6060, 0):
-            # 0x6060 is PDO-mappable in the EDS, but only an SDO write used to change the mode: mapped
-            # into an RPDO it did nothing. An unsupported mode by RPDO (no abort possible) is ignored.
+            # 0x6060 is PDO-mappable in the EDS, so an RPDO may carry it as well as an SDO write; an
+            # unsupported mode by RPDO (no abort possible) is ignored, the object keeps the mode.
             if value in (0, MODE_CSV):
                 self.mode = value
             else:

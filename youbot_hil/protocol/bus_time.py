@@ -1,6 +1,6 @@
 """Bus time of classical CAN frames, and what one control cycle of the PDO plan costs the bus.
 
-A frame's worst-case length (ARCHITECTURE.md): 47 + 8n bits plus up to (34 + 8n - 1) / 4 stuff
+A frame's worst-case length (docs/architecture.md): 47 + 8n bits plus up to (34 + 8n - 1) / 4 stuff
 bits for an 11-bit identifier, 67 + 8n and (54 + 8n - 1) / 4 for 29 bits, interframe space
 included. The master refuses a rate the bus cannot carry (``BusBudget``); the emulator counts
 the same bits for the load it reports.

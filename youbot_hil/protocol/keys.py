@@ -1,4 +1,4 @@
-"""The Zenoh key space of one robot, under ``youbot/<robot>`` (ARCHITECTURE.md)."""
+"""The Zenoh key space of one robot, under ``youbot/<robot>`` (docs/architecture.md, docs/api.md)."""
 
 from __future__ import annotations
 
