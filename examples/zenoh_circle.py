@@ -52,18 +52,22 @@ class Robot:
             time.sleep(0.2)
         raise ClientError(f"no daemon: no liveliness token {key} within {self.timeout_s:g} s")
 
-    def wait_event(self, match: Callable[[dict[str, Any]], bool], what: str) -> dict[str, Any]:
-        """The first event that matches, within the timeout."""
+    def first(self, sub: zenoh.Subscriber[Any], match: Callable[[dict[str, Any]], bool], what: str) -> dict[str, Any]:
+        """The first message of a subscriber that matches, within the timeout."""
         end = time.monotonic() + self.timeout_s
         while time.monotonic() < end:
-            sample = self.events.try_recv()
+            sample = sub.try_recv()
             if sample is None:
                 time.sleep(0.005)
                 continue
-            event: dict[str, Any] = json.loads(sample.payload.to_bytes())
-            if match(event):
-                return event
+            doc: dict[str, Any] = json.loads(sample.payload.to_bytes())
+            if match(doc):
+                return doc
         raise ClientError(f"no {what} within {self.timeout_s:g} s")
+
+    def wait_event(self, match: Callable[[dict[str, Any]], bool], what: str) -> dict[str, Any]:
+        """The first event that matches, within the timeout."""
+        return self.first(self.events, match, what)
 
     def send(self, suffix: str, model: str, doc: dict[str, Any], priority: zenoh.Priority) -> dict[str, Any]:
         """Put doc with a seq of our own; the daemon's event about it (ClientError if it refused it)."""
@@ -88,16 +92,12 @@ class Robot:
 
     def first_phase(self) -> str:
         """The phase of the first state telemetry of the active robot that moves (probing or tracking)."""
-        end = time.monotonic() + self.timeout_s
-        while time.monotonic() < end:
-            sample = self.states.try_recv()
-            if sample is None:
-                time.sleep(0.005)
-                continue
-            s = json.loads(sample.payload.to_bytes())
-            if s["lifecycle"] == "active" and s["phase"] in ("probing", "tracking"):
-                return str(s["phase"])
-        raise ClientError(f"the robot did not start to probe or track within {self.timeout_s:g} s")
+        s = self.first(
+            self.states,
+            lambda s: s["lifecycle"] == "active" and s["phase"] in ("probing", "tracking"),
+            "state of a robot that probes or tracks",
+        )
+        return str(s["phase"])
 
     def watch(self, seconds: float, every_s: float) -> int:
         """Print state telemetry every every_s of the daemon's time, for seconds of it; how many were seen."""

@@ -205,10 +205,15 @@ def test_bus_hub_gone_then_recovery(stack: Stack) -> None:
     stack.activate_and_track()
 
 
-def test_sigterm_quick_stops_disables_and_stops_the_network(stack: Stack) -> None:
+def _moving(stack: Stack) -> None:
+    """Active, on the way to a pose: the drives are turning."""
     stack.activate_and_track()
     stack.put("setpoint", {"target": {"kind": "pose", "position": [0.3, 0.3, 0.55], "speed": 0.1}})
     time.sleep(0.5)
+
+
+def test_sigterm_quick_stops_disables_and_stops_the_network(stack: Stack) -> None:
+    _moving(stack)
     assert stack.daemon is not None and stack.observer is not None
     t = time.monotonic()
     stack.daemon.signal(15)
@@ -230,9 +235,7 @@ def test_sigterm_quick_stops_disables_and_stops_the_network(stack: Stack) -> Non
 
 
 def test_sigkill_drives_stop_by_their_own_heartbeat_consumer_then_restart_is_inactive(stack: Stack) -> None:
-    stack.activate_and_track()
-    stack.put("setpoint", {"target": {"kind": "pose", "position": [0.3, 0.3, 0.55], "speed": 0.1}})
-    time.sleep(0.5)
+    _moving(stack)
     assert stack.daemon is not None and stack.observer is not None
     t = time.monotonic()
     stack.daemon.signal(9)
