@@ -123,6 +123,59 @@ def _bar(path: Path, labels: list[str], series: dict[str, list[float]], ylabel: 
     plt.close(fig)
 
 
+def _attribution(out: list[str], runs: list[dict[str, Any]]) -> None:
+    """Every overrun's cause (youbot_hil/manager/attribution.py), and the platform's checked by the floor."""
+    if not any("overruns_by_cause" in r for r in runs):
+        return
+    rows = []
+    for r in runs:
+        if "overruns_by_cause" not in r:
+            continue
+        row = {"run": f"{r['rate_hz']:g} Hz{' FIFO' if r['sched_fifo'] else ''}{' +rec' if r['recorder'] else ''}"}
+        row |= {f"o_{c}": n for c, n in r["overruns_by_cause"].items()}
+        row |= {f"s_{c}": n for c, n in r["skipped_by_cause"].items()}
+        row |= {"confirmed": r["platform_late_cycles_floor_late_too"], "alone": r["platform_late_cycles_floor_on_time"]}
+        rows.append(row)
+    causes = ("cpu_wait", "gc", "feedback_late", "own_work", "platform")
+    out.append(
+        "\nWhy each overrun (o_) and skipped period (s_) happened, as the daemon attributes it: its thread's "
+        "run-queue delay (cpu_wait), garbage collection (gc), the drives' answer past its budget (feedback_late), "
+        "its own work past its budget (own_work), or none of these (platform). *confirmed*: late cycles put down "
+        "to the platform while the floor, which only sleeps, was late too; *alone*: while it was not.\n\n"
+    )
+    out.append(
+        _table(rows, [("run", "run"), *((f"o_{c}", f"o_{c}") for c in causes), *((f"s_{c}", f"s_{c}") for c in causes),
+                      ("confirmed", "confirmed"), ("alone", "alone")])
+    )  # fmt: skip
+
+
+def _alloc(out: list[str], results: Path) -> None:
+    """Memory per cycle, and what garbage collection would cost on the hot path."""
+    r = _section(out, results, "alloc", "Memory per cycle and garbage collection")
+    if not r:
+        return
+    st, lk = r["steady"], r["leaky_variant"]
+    out.append(
+        "The daemon's loop on the simulated youBot while it tracks, each cycle measured with tracemalloc "
+        "(`benchmarks/alloc.py`); a variant that keeps every state payload is measured in the same run.\n\n"
+    )
+    out.append(
+        _table(
+            [{"run": "daemon's cycle", **st}, {"run": "leaking variant", **lk}],
+            [("run", "run"), ("cycles", "cycles"), ("net_blocks_per_cycle", "blocks kept per cycle"),
+             ("transient_kib_per_cycle_p50", "allocated and freed p50 (KiB)"),
+             ("transient_kib_per_cycle_p99", "p99 (KiB)")],
+            3,
+        )
+    )  # fmt: skip
+    out.append(
+        f"\nA full collection of the daemon's heap: {_f(r['gc_full_ms_unfrozen'])} ms as CPython would run it on "
+        f"the hot path, {_f(r['gc_full_ms_frozen'], 4)} ms after `gc.freeze()` ({_f(r['gc_full_ratio'], 0)}x): "
+        "the loop freezes after the bring-up and collects only in its slack. Goal: no block kept per cycle, "
+        f"and a leak of one block a cycle seen: **{_f(r['pass'])}**.\n"
+    )
+
+
 def _hostile(out: list[str], results: Path) -> None:
     """The hostile-sender runs, quiet and attacked, and their goals (issue 11)."""
     r = _section(out, results, "hostile", "A hostile sender against the active robot")
@@ -239,6 +292,7 @@ def generate(results: Path, docs: Path) -> Path:
                 1,
             )
         )
+        _attribution(out, runs)
         out.append("\nCPU and memory per process (% of one core; RSS in MB, start -> end):\n\n")
         cpu_rows = []
         for r in runs:
@@ -293,6 +347,7 @@ def generate(results: Path, docs: Path) -> Path:
             f"**{_f(r['pass'])}**. From put to the first RPDO that carries the new setpoint's effect; RPDOs "
             "leave once per cycle, so half a period is the expected wait by construction.\n"
         )
+    _alloc(out, results)
     _hostile(out, results)
     r = _section(out, results, "record", "Recorder")
     if r:

@@ -24,7 +24,7 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from benchmarks import accuracy, report, scale
+from benchmarks import accuracy, alloc, report, scale
 from youbot_hil.bench import hostile, loop, step, zenoh_latency
 from youbot_hil.bench import record as record_bench
 
@@ -99,6 +99,7 @@ def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
     """(name, job) in the order they run."""
     return [
         ("step", lambda: step.run(steps=5_000 if quick else 20_000)),
+        ("alloc", lambda: alloc.run(cycles=2000 if quick else 6000)),
         ("accuracy_offline", lambda: {"rows": accuracy.offline(quick)}),
         ("accuracy_bus", lambda: {"rows": accuracy.over_the_bus(quick)}),
         ("loop", lambda: _loop_matrix(quick)),

@@ -37,7 +37,8 @@ def test_lifecycle_allows_only_the_documented_transitions() -> None:
     assert len(heard) == lc.transitions == 5
 
 
-def _state_doc(v3: list[float], v8: list[float]) -> StateDoc:
+def _state_doc(v3: list[float], v8: list[float], cause: str | None = None) -> StateDoc:
+    a3, a8 = np.array(v3), np.array(v8)
     return {
         "k": 3,
         "t": 1.5,
@@ -47,16 +48,17 @@ def _state_doc(v3: list[float], v8: list[float]) -> StateDoc:
         "controller": "stkf",
         "setpoint_seq": 7,
         "traj_t": 0.2,
-        "chi": v3,
-        "chi_d": v3,
-        "e": v3,
-        "s": v3,
-        "G": v3,
-        "omega": v8,
-        "q": v8,
+        "chi": a3,
+        "chi_d": a3,
+        "e": a3,
+        "s": a3,
+        "G": a3,
+        "omega": a8,
+        "q": a8,
         "late_us": 1.0,
         "compute_us": 2.0,
         "latency_us": 3.0,
+        "late_cause": cause,
     }
 
 
@@ -87,6 +89,22 @@ def test_telemetry_payloads_validate_against_their_models() -> None:
     assert EstimatorTelemetry.model_validate_json(nan).hk_eig == (None, None)
     with pytest.raises(ValueError):  # a non-finite state is never put on the wire
         state_json(_state_doc([float("nan")] * 3, v8))
+    with pytest.raises(ValueError):  # nor a vector of the wrong size
+        state_json(_state_doc([0.1, 0.2], v8))
+
+
+def test_the_state_template_says_what_the_json_encoder_says() -> None:
+    rng = np.random.default_rng(3)
+    v3, v8 = rng.normal(size=3).tolist(), (rng.normal(size=8) * 1e-4).tolist()
+    doc = _state_doc(v3, v8, "gc")
+    fast = StateTelemetry.model_validate_json(state_json(doc))
+    plain = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in doc.items()}
+    slow = StateTelemetry.model_validate_json(json.dumps(plain))
+    assert fast.late_cause == "gc" and fast.lifecycle == slow.lifecycle and fast.k == slow.k
+    for name in ("chi", "chi_d", "e", "s", "G", "omega", "q"):
+        assert np.allclose(getattr(fast, name), getattr(slow, name), rtol=1e-8, atol=0), name
+    assert abs(fast.t - slow.t) <= 1e-6 and abs(fast.stamp - slow.stamp) <= 1e-6
+    assert StateTelemetry.model_validate_json(state_json(_state_doc(v3, v8))).late_cause is None
 
 
 def test_sdnotify_sends_to_the_socket_and_reads_the_watchdog_interval(tmp_path: Path) -> None:

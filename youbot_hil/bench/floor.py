@@ -24,8 +24,10 @@ import numpy as np
 from youbot_hil.infra.clock import sleep_until
 from youbot_hil.infra.stats import percentiles
 
+STALL_PERIODS = 0.2  #: a wake-up this late (in periods) is recorded with its time: the platform stalled
 
-def run(rate: float, seconds: float, fifo: bool) -> dict[str, float | int | str]:
+
+def run(rate: float, seconds: float, fifo: bool) -> dict[str, Any]:
     """Sleep to rate Hz deadlines for seconds; lateness statistics in microseconds."""
     policy = "SCHED_OTHER"
     if fifo:
@@ -38,11 +40,14 @@ def run(rate: float, seconds: float, fifo: bool) -> dict[str, float | int | str]
     n = int(seconds * rate)
     late = np.zeros(n)
     overruns = skipped = 0
+    stalls: list[float] = []  # when it woke a fifth of a period late or more: the platform stalled
     deadline = time.monotonic() + period
     for i in range(n):
         sleep_until(deadline)
         lateness = time.monotonic() - deadline
         late[i] = lateness * 1e6
+        if lateness >= STALL_PERIODS * period:
+            stalls.append(deadline + lateness)
         if lateness >= period:
             missed = int(lateness // period)
             skipped += missed
@@ -55,6 +60,7 @@ def run(rate: float, seconds: float, fifo: bool) -> dict[str, float | int | str]
         "skipped_periods": skipped,
         "cycles": n,
         "policy": policy,
+        "stalls_at": stalls,
     }
 
 

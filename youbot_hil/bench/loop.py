@@ -20,6 +20,7 @@ from youbot_hil.bench.floor import Beside
 from youbot_hil.evaluation.topology import Topology, wait_until
 from youbot_hil.infra import procfs
 from youbot_hil.infra.stats import percentiles
+from youbot_hil.manager.attribution import CAUSES
 from youbot_hil.tools.client import ToolClient
 
 
@@ -117,8 +118,34 @@ def run(
             "workdir": str(tmp),
         }
     )
+    out.update(attribution(tracked, status["counters"], fl, 1.0 / rate))
     out["pass"] = bool(out["jitter_ratio_p50"] <= 1.5 and out["jitter_ratio_p99"] <= 1.5 and out["lost_pdos"] == 0)
     return out
+
+
+def attribution(
+    states: list[dict[str, Any]], counters: dict[str, int], floor: dict[str, Any], period: float
+) -> dict[str, Any]:
+    """Overruns and skipped periods by the daemon's cause, and its late cycles put down to the platform
+    checked against the floor: a platform stall delays the floor, which only sleeps, in the same window."""
+    by_cause = {c: counters.get(f"overruns_{c}", 0) for c in CAUSES}
+    skipped = {c: counters.get(f"skipped_{c}", 0) for c in CAUSES}
+    stalls = np.asarray(floor.get("stalls_at", []))
+    confirmed = unconfirmed = 0
+    for s in states:
+        if s.get("late_cause") != "platform":
+            continue
+        t = s["t"]  # the cycle that woke late, or the one after the cycle that overran
+        near = stalls[(stalls >= t - 3 * period) & (stalls <= t + period)] if stalls.size else stalls
+        confirmed += bool(near.size)
+        unconfirmed += not near.size
+    return {
+        "overruns_by_cause": by_cause,
+        "skipped_by_cause": skipped,
+        "platform_late_cycles_floor_late_too": confirmed,
+        "platform_late_cycles_floor_on_time": unconfirmed,
+        "floor_stalls": int(stalls.size),
+    }
 
 
 def _process_report(

@@ -22,6 +22,8 @@ from youbot_hil.control.tracking import Note, Tracker
 from youbot_hil.hardware.interface import DriveCommand, Hardware, HardwareError, NodeIdentity
 from youbot_hil.infra.clock import SystemClock
 from youbot_hil.infra.sdnotify import SdNotifier
+from youbot_hil.manager.attribution import Attribution
+from youbot_hil.manager.collector import Collector
 from youbot_hil.manager.inputs import (
     Activate,
     Deactivate,
@@ -37,9 +39,8 @@ from youbot_hil.manager.lifecycle import Lifecycle, State
 from youbot_hil.manager.reporter import Outbound, Reporter
 from youbot_hil.manager.settings import Clock, ManagerSettings
 from youbot_hil.manager.status import Counters, publish_telemetry, status_json
-from youbot_hil.manager.supervisor import Supervisor, Verdict
+from youbot_hil.manager.supervisor import Supervisor
 from youbot_hil.manager.timing import LoopStats
-from youbot_hil.protocol.messages import EventKind
 
 log = structlog.get_logger("youbot_hil.loop")
 SYNC_STATES = (State.INACTIVE, State.ACTIVE, State.FAULT)
@@ -75,6 +76,8 @@ class ControlLoop:
         self.lifecycle = Lifecycle(self._on_transition)
         self.supervisor = Supervisor(settings.supervision, settings.heartbeat_timeout_s)
         self.stats = LoopStats(settings.loop.stats_window)
+        self.attribution = Attribution(settings.loop, self.period)
+        self.collector = Collector(settings.loop.gc_managed, self.attribution.gc)
         self.counters = Counters()
         self.tracker = Tracker(settings.limits, settings.stream_timeout_s)
         self._truth = truth
@@ -99,27 +102,37 @@ class ControlLoop:
         self._begin_configuring("start")
         period, clock = self.period, self.clock
         deadline = clock.monotonic() + period
+        why = self.attribution
+        why.start()
+        self.collector.start()
         while not self._stop.is_set():
             self._wait(deadline)
-            wake = clock.monotonic()
+            wake = self._t_feedback = clock.monotonic()
+            why.woke()
             late = wake - deadline  # reported as is: a stall shows in the jitter, as in the floor's
-            if late >= period:  # whole periods missed: skip them, never burst
-                missed = int(late // period)
-                self.stats.skipped += missed
+            missed = int(late // period) if late >= period else 0  # whole periods: skip them, never burst
+            if missed:
                 deadline += missed * period
                 self.controller.mark_gap()
                 self.tracker.gap()
             self._cycle(deadline, wake, late)
             deadline += period
-            if clock.monotonic() > deadline:
-                self.stats.overrun(wake, self.log, self.s.loop.overrun_log_interval_s)
+            end = clock.monotonic()
+            if missed or end > deadline:
+                cause = why.explain(max(late, end - deadline), wake, self._t_feedback, end)
+                self.stats.late(cause, missed, end > deadline, wake, self.log, self.s.loop.overrun_log_interval_s)
+            why.ended()
             if until is not None and until():
                 break
         self._shutdown()
+        why.close()
+        self.collector.close()
         return 0
 
     def _wait(self, deadline: float) -> None:
-        """Let the hardware serve its bus until just before the deadline, then sleep to it exactly."""
+        """Collect garbage if due, let the hardware serve its bus until just before the deadline, then
+        sleep to it exactly."""
+        self.collector.in_slack(deadline - self.clock.monotonic())
         if self._bus_ok or self.lifecycle.state is State.CONFIGURING:
             try:
                 self.hw.serve(deadline - SERVE_GUARD_S)
@@ -142,7 +155,7 @@ class ControlLoop:
                 self.hw.read(deadline + self.s.loop.feedback_timeout * self.period)
             except HardwareError as f:
                 self._bus_fault(f)
-            now = t_feedback = clock.monotonic()
+            now = t_feedback = self._t_feedback = clock.monotonic()
             latency_us = self.hw.feedback.latency_s * 1e6
             self._apply(self.inputs.poll(now, self.lifecycle.state, self.tracker.phase == "tracking"), now)
             if self.lifecycle.state in SYNC_STATES and self._bus_ok:
@@ -178,17 +191,12 @@ class ControlLoop:
                 self._fault(f"drive(s) did not reach Operation Enabled within {self.s.enable_timeout_s:g} s")
                 return DriveCommand.FAULT_STOP, tr.omega
             return DriveCommand.ENABLE, tr.omega
-        return DriveCommand.ENABLE, self._control(verdict, now)
-
-    def _control(self, verdict: Verdict, now: float) -> Array:
-        fb = self.hw.feedback
         notes: list[Note] = []
-        omega = self.tracker.cycle(
-            self.controller, now, fb.chi, fb.omega, fb.pose_fresh and fb.complete, fb.paired, verdict.hold, notes
-        )
+        fresh = fb.pose_fresh and fb.complete
+        omega = tr.cycle(self.controller, now, fb.chi, fb.omega, fresh, fb.paired, verdict.hold, notes)
         for note in notes:
             self.reporter.note(note, self.controller.estimator.name)
-        return omega
+        return DriveCommand.ENABLE, omega
 
     # ================================================================= intents
 
@@ -247,6 +255,7 @@ class ControlLoop:
         self.supervisor.arm(now + self.s.arm_grace_s)
         self.tracker.gap()
         self.lifecycle.to(State.INACTIVE, "configured")
+        self.collector.freeze()  # what the bring-up built lives as long as the process
         if not self._ready_sent:
             self.notifier.ready("inactive")
             self._ready_sent = True
@@ -273,9 +282,7 @@ class ControlLoop:
             self._fault(f.reason)
 
     def _on_transition(self, old: State, new: State, reason: str) -> None:
-        kind: EventKind = "fault" if new is State.FAULT else "lifecycle"
-        events = self.reporter.events
-        events.put(kind, f"{old.value} -> {new.value}", reason=reason, lifecycle=new.value, previous=old.value)
+        self.reporter.transition(old.value, new.value, reason, new is State.FAULT)
         self.notifier.status(new.value if new is not State.FAULT else f"fault: {reason}")
 
     # ================================================================= shutdown

@@ -20,6 +20,7 @@ from youbot_hil.control.tracking import Note, ProbeDone, Started
 from youbot_hil.infra.events import SUMMARY_S, EventLog, LimitedEvents, TokenBucket
 from youbot_hil.infra.settings import Section
 from youbot_hil.protocol.inbound import Rejection
+from youbot_hil.protocol.messages import EventKind
 
 
 class TelemetryConfig(Section):
@@ -68,6 +69,11 @@ class Reporter:
     def rejections_summed(self) -> int:
         """Rejections reported in summaries, not one by one."""
         return self.limited.summed + self._rate_limited_total
+
+    def transition(self, old: str, new: str, reason: str, fault: bool) -> None:
+        """A lifecycle transition."""
+        kind: EventKind = "fault" if fault else "lifecycle"
+        self.events.put(kind, f"{old} -> {new}", reason=reason, lifecycle=new, previous=old)
 
     def note(self, note: Note, estimator: str) -> None:
         """What the tracker noticed this cycle, as an event."""

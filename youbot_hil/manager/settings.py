@@ -31,6 +31,11 @@ class LoopConfig(Section):
     mlockall: bool = Field(True, description="try mlockall(MCL_CURRENT | MCL_FUTURE)")
     overrun_log_interval_s: float = Field(5.0, gt=0.0, description="throttle for overrun warnings")
     stats_window: int = Field(2000, ge=10, le=1_000_000, description="cycles in the rolling timing statistics")
+    work_budget: float = Field(
+        0.5, gt=0.0, le=1.0, description="fraction of the period the cycle's own work may take; past it, an "
+        "overrun is put down to own work"
+    )  # fmt: skip
+    gc_managed: bool = Field(True, description="freeze after bring-up, collect only in the cycle's slack")
 
 
 class Clock(Protocol):

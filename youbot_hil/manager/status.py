@@ -16,6 +16,7 @@ from youbot_hil.control.controller import TaskSpaceController
 from youbot_hil.control.tracking import Tracker
 from youbot_hil.hardware.interface import Hardware, NodeIdentity
 from youbot_hil.infra.sdnotify import SdNotifier
+from youbot_hil.manager.collector import Collector
 from youbot_hil.manager.inputs import Inputs
 from youbot_hil.manager.lifecycle import Lifecycle, State
 from youbot_hil.manager.reporter import Outbound, Reporter
@@ -52,6 +53,7 @@ class LoopView(Protocol):
     reporter: Reporter
     counters: Counters
     notifier: SdNotifier
+    collector: Collector
     identities: tuple[NodeIdentity, ...]
 
 
@@ -78,19 +80,21 @@ def publish_telemetry(loop: LoopView, now: float) -> None:
                     "controller": ctrl.name,
                     "setpoint_seq": tr.seq,
                     "traj_t": tr.t,
-                    "chi": fb.chi.tolist(),
-                    "chi_d": tr.chi_d.tolist(),
-                    "e": ctrl.e.tolist(),
-                    "s": ctrl.smc.s.tolist(),
-                    "G": ctrl.gains.G.tolist(),
-                    "omega": tr.omega.tolist(),
-                    "q": fb.q.tolist(),
+                    "chi": fb.chi,
+                    "chi_d": tr.chi_d,
+                    "e": ctrl.e,
+                    "s": ctrl.smc.s,
+                    "G": ctrl.gains.G,
+                    "omega": tr.omega,
+                    "q": fb.q,
                     "late_us": stats.last_jitter_us,
                     "compute_us": stats.last_compute_us,
                     "latency_us": stats.last_latency_us,
+                    "late_cause": stats.late_cause,
                 }
             )
         )
+        stats.late_cause = None  # said once
     if k % tel.estimator_decimation == 0:
         est = ctrl.estimator
         loop.out.estimator(
@@ -132,6 +136,9 @@ def publish_telemetry(loop: LoopView, now: float) -> None:
             tx_errors=fb.tx_error_cycles,
             inbound_dropped=inbound.dropped,
             inbound_ring_full=inbound.ring_full,
+            overruns_by_cause={c: n for c, n in stats.overruns_by_cause.items() if n},
+            skipped_by_cause={c: n for c, n in stats.skipped_by_cause.items() if n},
+            gc_collections=tuple(loop.collector.collections),
         )
         loop.out.timing(timing.model_dump_json().encode())
 
@@ -160,6 +167,8 @@ def status(loop: LoopView) -> Status:
             "telemetry_dropped": loop.out.telemetry_dropped,
             "overruns": loop.stats.overruns,
             "skipped_periods": loop.stats.skipped,
+            **{f"overruns_{c}": n for c, n in loop.stats.overruns_by_cause.items()},
+            **{f"skipped_{c}": n for c, n in loop.stats.skipped_by_cause.items()},
             "frames_rx": frames[0],
             "frames_tx": frames[1],
         },

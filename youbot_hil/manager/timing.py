@@ -1,8 +1,9 @@
 """Rolling timing statistics of the loop: period jitter, compute time, feedback latency, overruns.
 
 Each cycle writes three numbers into preallocated rings (no allocation on the hot path);
-percentiles are computed only when the timing telemetry goes out (decimated). Overruns are
-counted every time and logged at most once per interval, with the number since the last line.
+percentiles are computed only when the timing telemetry goes out (decimated). Overruns and
+skipped periods are counted by their cause (attribution.py) and logged at most once per
+interval, with the number since the last line.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from typing import Any
 import numpy as np
 
 from youbot_hil.infra.stats import percentiles
+from youbot_hil.manager.attribution import CAUSES
+from youbot_hil.protocol.messages import LateCause as Cause
 
 
 @dataclass
@@ -42,20 +45,31 @@ class LoopStats:
         self.n = 0
         self.overruns = 0
         self.skipped = 0
+        self.overruns_by_cause: dict[Cause, int] = dict.fromkeys(CAUSES, 0)
+        self.skipped_by_cause: dict[Cause, int] = dict.fromkeys(CAUSES, 0)
+        self.late_cause: Cause | None = None  #: of the last late cycle, until the next state telemetry
         self.last_jitter_us = 0.0
         self.last_compute_us = 0.0
         self.last_latency_us = 0.0
         self._last_log = -math.inf
         self._unlogged = 0
 
-    def overrun(self, now: float, log: Any, interval_s: float) -> None:
-        """A cycle that ended after the next deadline: counted, and a warning now and then."""
+    def late(self, cause: Cause, skipped: int, overran: bool, now: float, log: Any, interval_s: float) -> None:
+        """A cycle that woke skipped periods late or ended after the next deadline: counted by cause,
+        and a warning now and then."""
+        self.late_cause = cause
+        self.skipped += skipped
+        self.skipped_by_cause[cause] += skipped
+        if not overran:
+            return
         self.overruns += 1
+        self.overruns_by_cause[cause] += 1
         self._unlogged += 1
         if now - self._last_log >= interval_s:
             log.warning(
-                "loop overrun", overruns=self.overruns, since_last_log=self._unlogged, skipped_periods=self.skipped
-            )
+                "loop overrun", overruns=self.overruns, since_last_log=self._unlogged, skipped_periods=self.skipped,
+                by_cause={c: n for c, n in self.overruns_by_cause.items() if n},
+            )  # fmt: skip
             self._last_log = now
             self._unlogged = 0
 

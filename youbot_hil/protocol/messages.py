@@ -99,6 +99,8 @@ class Command(Wire):
 
 Lifecycle = Literal["unconfigured", "configuring", "inactive", "active", "fault", "finalized"]
 Phase = Literal["idle", "probing", "tracking", "holding"]
+#: why a cycle overran or woke a period late (youbot_hil/manager/attribution.py)
+LateCause = Literal["cpu_wait", "gc", "feedback_late", "own_work", "platform"]
 
 
 class StateTelemetry(Wire):
@@ -122,6 +124,9 @@ class StateTelemetry(Wire):
     late_us: float = Field(description="how late the cycle woke after its deadline")
     compute_us: float = Field(description="feedback in to commands out")
     latency_us: float = Field(description="SYNC to the cycle's last feedback frame (0: incomplete)")
+    late_cause: LateCause | None = Field(
+        None, description="the cause, if the previous cycle overran or this one woke whole periods late"
+    )
 
 
 class EstimatorTelemetry(Wire):
@@ -164,6 +169,13 @@ class TimingTelemetry(Wire):
     inbound_dropped: int = Field(0, description="inbound messages over the per-cycle budget, dropped unread")
     inbound_ring_full: int = Field(
         0, description="drains that found an inbound ring full (Zenoh may have dropped samples before them)"
+    )
+    overruns_by_cause: dict[LateCause, int] = Field(default_factory=dict, description="overruns, by their cause")
+    skipped_by_cause: dict[LateCause, int] = Field(
+        default_factory=dict, description="skipped periods, by the cause of the late wake-up"
+    )
+    gc_collections: tuple[int, int, int] = Field(
+        (0, 0, 0), description="collections the loop ran in its slack, by generation (0 where not managed)"
     )
 
 

@@ -1,9 +1,12 @@
 """Telemetry payloads encoded on the hot path: one typed document and one encoder per wire model.
 
 Building a pydantic model per cycle costs tens of microseconds; these write the same JSON
-straight from plain values (json's C encoder). tests/test_manager_units.py validates payloads they
-produce against the pydantic models of protocol.messages, which stay the one definition of the
-schema; the TypedDicts below name the fields for the type checker.
+straight from plain values. The state, every cycle, goes through one %-format template (written by
+hand because it must be fast: about 2x faster than json's C encoder, whose float repr is most of
+its cost, and a third smaller) with 9 significant digits per vector component and microseconds
+for times; the others through json's C encoder. tests/test_manager_units.py validates payloads
+they produce against the pydantic models of protocol.messages, which stay the one definition of
+the schema; the TypedDicts below name the fields for the type checker.
 """
 
 from __future__ import annotations
@@ -11,11 +14,15 @@ from __future__ import annotations
 import json
 from typing import TypedDict
 
+import numpy as np
+
+from youbot_hil.protocol.mecanum import Array
+
 _dumps = json.JSONEncoder(allow_nan=False, separators=(",", ":")).encode
 
 
 class StateDoc(TypedDict):
-    """StateTelemetry's fields."""
+    """StateTelemetry's fields (vectors as arrays: chi, chi_d, e, s, G of 3, omega and q of 8)."""
 
     k: int
     t: float
@@ -25,16 +32,25 @@ class StateDoc(TypedDict):
     controller: str
     setpoint_seq: int
     traj_t: float
-    chi: list[float]
-    chi_d: list[float]
-    e: list[float]
-    s: list[float]
-    G: list[float]
-    omega: list[float]
-    q: list[float]
+    chi: Array
+    chi_d: Array
+    e: Array
+    s: Array
+    G: Array
+    omega: Array
+    q: Array
     late_us: float
     compute_us: float
     latency_us: float
+    late_cause: str | None
+
+
+_VECTORS = (("chi", 3), ("chi_d", 3), ("e", 3), ("s", 3), ("G", 3), ("omega", 8), ("q", 8))
+_STATE = (
+    '{"k":%d,"t":%.6f,"stamp":%.6f,"lifecycle":%s,"phase":%s,"controller":%s,"setpoint_seq":%d,"traj_t":%.6f,'
+    + ",".join(f'"{name}":[{",".join(["%.9g"] * n)}]' for name, n in _VECTORS)
+    + ',"late_us":%.1f,"compute_us":%.1f,"latency_us":%.1f,"late_cause":%s}'
+)
 
 
 class EstimatorDoc(TypedDict):
@@ -55,7 +71,18 @@ class EstimatorDoc(TypedDict):
 
 def state_json(doc: StateDoc) -> bytes:
     """StateTelemetry; ValueError on a non-finite number (which never goes on the wire)."""
-    return _dumps(doc).encode()
+    times = (doc["t"], doc["stamp"], doc["traj_t"], doc["late_us"], doc["compute_us"], doc["latency_us"])
+    values = np.concatenate([times, *(doc[name] for name, _ in _VECTORS)])  # type: ignore[literal-required]
+    if values.shape != (6 + 31,) or not np.isfinite(values).all():
+        raise ValueError(f"state telemetry k={doc['k']}: a non-finite value or a vector of the wrong size")
+    return (
+        _STATE
+        % (
+            doc["k"], doc["t"], doc["stamp"], _dumps(doc["lifecycle"]), _dumps(doc["phase"]),
+            _dumps(doc["controller"]), doc["setpoint_seq"], doc["traj_t"], *values[6:].tolist(),
+            doc["late_us"], doc["compute_us"], doc["latency_us"], _dumps(doc["late_cause"]),
+        )
+    ).encode()  # fmt: skip
 
 
 def estimator_json(doc: EstimatorDoc) -> bytes:

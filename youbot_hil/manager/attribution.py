@@ -1,0 +1,129 @@
+"""Why a cycle was late: every overrun and every skipped period gets a cause.
+
+The loop knows when it woke and when it finished; what took the time is measured cheaply over
+each cycle: the loop thread's run-queue delay (the kernel's schedstat: runnable, but another
+thread had the CPU), garbage collection (``gc.callbacks``, in any thread: a collection holds the
+GIL), the wait for the cycle's feedback past its budget (the drives answered late), and the
+cycle's own work past its budget (control, telemetry, status). When a cycle overruns or wakes a
+period late, the cause is the first of the process's own (a collection, its work, the wait for
+its feedback) that alone accounts for the whole lateness, else the CPU wait if it does, else
+the largest share; what none of them explains went where the process cannot see: the platform
+(a stall of the VM or the host), which a benchmark confirms with its floor process late in the
+same window.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import time
+from typing import TYPE_CHECKING, Any, get_args
+
+from youbot_hil.protocol.messages import LateCause as Cause
+
+if TYPE_CHECKING:
+    from youbot_hil.manager.settings import LoopConfig
+
+CAUSES: tuple[Cause, ...] = get_args(Cause)
+#: the order in which a cause that alone accounts for the lateness is named: ours first
+SUFFICIENT: tuple[Cause, ...] = ("gc", "own_work", "feedback_late", "cpu_wait")
+
+
+class GcTimer:
+    """Seconds spent in garbage collection since start, in any thread (not counting ``own``'s)."""
+
+    def __init__(self) -> None:
+        self.total_s = 0.0
+        self.own = False  #: set while the loop collects in its own slack: that time is not a cause
+        self._t0: float | None = None
+
+    def start(self) -> None:
+        """Listen to the collector."""
+        if self._callback not in gc.callbacks:
+            gc.callbacks.append(self._callback)
+
+    def _callback(self, phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            self._t0 = None if self.own else time.perf_counter()
+        elif self._t0 is not None:
+            self.total_s += time.perf_counter() - self._t0
+            self._t0 = None
+
+    def close(self) -> None:
+        """Stop listening."""
+        if self._callback in gc.callbacks:
+            gc.callbacks.remove(self._callback)
+
+
+class RunQueue:
+    """The calling thread's total run-queue delay (s), from /proc/thread-self/schedstat; 0 where the
+    kernel has no schedstat. Opened once, read with one pread per sample (a few microseconds)."""
+
+    def __init__(self) -> None:
+        try:
+            self._fd: int | None = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+        except OSError:
+            self._fd = None
+
+    def wait_s(self) -> float:
+        """Run-queue delay of the thread that opened it, so far."""
+        if self._fd is None:
+            return 0.0
+        return int(os.pread(self._fd, 96, 0).split()[1]) * 1e-9
+
+    def close(self) -> None:
+        """Close the file."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+class Attribution:
+    """Samples at each wake-up and cycle end; ``explain`` names the cause of a late cycle."""
+
+    def __init__(self, cfg: LoopConfig, period: float) -> None:
+        # the feedback may take half its window before it makes a cycle late; the work its budget
+        self.feedback_budget_s = 0.5 * cfg.feedback_timeout * period
+        self.work_budget_s = cfg.work_budget * period
+        self.gc = GcTimer()
+        self.rq: RunQueue | None = None
+        self._rq_end = self._gc_end = self._rq_wake = self._gc_wake = 0.0
+
+    def start(self) -> None:
+        """In the loop's thread, before its first cycle."""
+        self.gc.start()
+        self.rq = RunQueue()
+        self.ended()
+
+    def woke(self) -> None:
+        """The cycle woke."""
+        self._rq_wake = self.rq.wait_s() if self.rq else 0.0
+        self._gc_wake = self.gc.total_s
+
+    def ended(self) -> None:
+        """The cycle is done (what comes next is the slack)."""
+        self._rq_end = self.rq.wait_s() if self.rq else 0.0
+        self._gc_end = self.gc.total_s
+
+    def explain(self, excess_s: float, wake: float, t_feedback: float, end: float) -> Cause:
+        """The cause of excess_s past a deadline in the cycle that woke at wake, had its feedback at
+        t_feedback (= wake without a read) and ended at end; call before ``ended``."""
+        rq_now = self.rq.wait_s() if self.rq else 0.0
+        rq_work, gc_work = rq_now - self._rq_wake, self.gc.total_s - self._gc_wake
+        share: dict[Cause, float] = {
+            "cpu_wait": rq_now - self._rq_end,  # since the last cycle ended: late wake-up and work
+            "gc": self.gc.total_s - self._gc_end,
+            "feedback_late": max(0.0, t_feedback - wake - self.feedback_budget_s),
+            "own_work": max(0.0, end - t_feedback - rq_work - gc_work - self.work_budget_s),
+        }
+        share["platform"] = excess_s - sum(share.values())
+        for cause in SUFFICIENT:
+            if share[cause] >= excess_s:
+                return cause
+        return max(CAUSES, key=lambda c: share[c])
+
+    def close(self) -> None:
+        """Stop measuring."""
+        self.gc.close()
+        if self.rq is not None:
+            self.rq.close()
