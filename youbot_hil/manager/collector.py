@@ -33,9 +33,15 @@ class Collector:
             gc.disable()
 
     def freeze(self) -> None:
-        """The bring-up is done: what lives now (modules, configs, codecs) is never scanned again."""
+        """The bring-up is done: what lives now (modules, configs, codecs) is never scanned again.
+        Only the young generations are collected first (a full collection of the daemon's heap takes
+        longer than a period: the little cyclic garbage of the start-up stays frozen with it)."""
         if self.managed and not self.frozen:
-            gc.collect()
+            self.timer.own = True
+            try:
+                gc.collect(1)
+            finally:
+                self.timer.own = False
             gc.freeze()
             self.frozen = True
 
