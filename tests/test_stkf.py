@@ -85,8 +85,8 @@ def test_outlier_gate_keeps_one_glitch_out_of_the_estimate() -> None:
     open_j, open_p, _ = _glitch_damage(1e300)
     assert rejected == 1
     assert gated_j < 0.01
-    assert open_j > 10 * gated_j
-    assert open_p > 10 * gated_p
+    assert open_j > 3 * gated_j  # with kappa = 0.1 (D8) one glitch moves J_hat less than P:
+    assert open_p > 1000 * gated_p  # its blow-up of P is what leaves the filter open to the next
 
 
 def test_outlier_gate_lets_a_persistent_change_through() -> None:
@@ -154,10 +154,107 @@ def test_eq25_condition_reported_inside_0_2() -> None:
 def test_lambda_capped() -> None:
     J, rng = _linear_system(8)
     f = STKF(STKFParams(lambda_max=1.3, nis_gate=1e300))  # D3 alone: no outlier gate
+    lams = []
     for _ in range(200):
         w = rng.normal(size=8) * 0.2
         f.update(w, J @ w + rng.normal(size=3) * 10.0)  # wild innovations
-        assert 1.0 <= f.lam <= 1.3
+        lams.append(f.lam)
+    assert min(lams) >= 1.0
+    assert max(lams) == 1.3  # the cap is reached, not only respected
+
+
+def test_covariance_ceiling_reached_and_held() -> None:
+    """D7: excitation in two directions only; lambda and Q grow P elsewhere until the ceiling holds it."""
+    J, rng = _linear_system(10)
+    p = STKFParams(p_max_trace=5.0, nis_gate=1e300)
+    f = STKF(p)
+    basis = np.eye(8)[:2]
+    traces = []
+    for _ in range(3000):
+        w = rng.normal(size=2) @ basis * 0.2
+        f.update(w, J @ w + rng.normal(size=3) * 0.3)  # noisy: lambda > 1 often
+        traces.append(f.trace_p)
+    assert max(traces) == pytest.approx(p.p_max_trace)
+    assert max(traces) <= p.p_max_trace * (1 + 1e-12)
+    assert f.trace_p == pytest.approx(float(np.trace(f.P)), rel=1e-12)
+
+
+def _sensor_filter(sigma_y: float, spec_factor: float = 1.0, **params: float) -> STKF:
+    """An STKF told (spec_factor x) the pose noise that gives sigma_y on y = Delta chi / Ts."""
+    ts = 0.005
+    sigma_pose = spec_factor * sigma_y * ts / np.sqrt(2.0)
+    return STKF(STKFParams(pose_sigma_m=sigma_pose, pose_resolution_m=0.0, **params), ts=ts)
+
+
+def test_r_starts_from_the_sensor_spec() -> None:
+    """D1: R = 2 (sigma^2 + q^2 / 12) / Ts^2 for a pose with noise sigma and quantum q."""
+    f = STKF(STKFParams(pose_sigma_m=1e-4, pose_resolution_m=1e-5), ts=0.01)
+    assert f.r == pytest.approx(2.0 * (1e-8 + 1e-10 / 12.0) / 1e-4)
+    assert f.r_spec == f.r
+
+
+@pytest.mark.parametrize("spec_factor", [0.2, 5.0])
+def test_r_follows_the_true_noise_when_the_spec_is_wrong(spec_factor: float) -> None:
+    """D1, Sage-Husa: a sensor 5x better or worse than specified; R ends near the truth, in bounds."""
+    J, rng = _linear_system(11)
+    sigma_y = 0.05
+    f = _sensor_filter(sigma_y, spec_factor)
+    fixed = _sensor_filter(sigma_y, spec_factor, r_adapt=0.0)
+    for _ in range(8000):
+        w = rng.normal(size=8) * 0.2
+        y = J @ w + rng.normal(size=3) * sigma_y
+        f.update(w, y)
+        fixed.update(w, y)
+    assert f.r / sigma_y**2 == pytest.approx(1.0, rel=0.35)
+    lo, hi = f.params.r_bounds
+    assert lo * f.r_spec <= f.r <= hi * f.r_spec
+    assert fixed.r == fixed.r_spec  # d = 0: R stays as specified
+
+
+def test_lambda_one_in_steady_state_and_acting_on_a_ramp() -> None:
+    """The fading factor stays 1 on >= 99 % of steady steps and acts within a few steps of a ramp."""
+    for seed in range(3):
+        J, rng = _linear_system(seed)
+        sigma_y = 1e-3
+        f = _sensor_filter(sigma_y)
+        steady = []
+        for k in range(6000):
+            w = rng.normal(size=8) * 0.2
+            f.update(w, J @ w + rng.normal(size=3) * sigma_y)
+            if k >= 1000:
+                steady.append(f.lam > 1.0)
+        assert np.mean(steady) <= 0.01
+        D = rng.normal(size=J.shape)
+        first = None
+        for k in range(400):
+            Jk = J + 0.5 * min(1.0, k / 200) * D  # a smooth ramp over 200 steps, then held
+            w = rng.normal(size=8) * 0.2
+            f.update(w, Jk @ w + rng.normal(size=3) * sigma_y)
+            if first is None and f.lam > 1.0:
+                first = k
+        assert first is not None and first <= 20
+        assert _rel(f.J, Jk) < 0.01  # and the estimate followed
+
+
+def test_without_fading_the_ramp_is_followed_later() -> None:
+    """What lambda buys: the same ramp with lambda_max = 1 (no strong tracking) lags further behind."""
+
+    def lag(lambda_max: float) -> float:
+        J, rng = _linear_system(3)
+        f = _sensor_filter(1e-3, lambda_max=lambda_max)
+        for _ in range(3000):
+            w = rng.normal(size=8) * 0.2
+            f.update(w, J @ w + rng.normal(size=3) * 1e-3)
+        D = rng.normal(size=J.shape)
+        errs = []
+        for k in range(200):
+            Jk = J + 0.5 * (k / 200) * D
+            w = rng.normal(size=8) * 0.2
+            f.update(w, Jk @ w + rng.normal(size=3) * 1e-3)
+            errs.append(_rel(f.J, Jk))
+        return float(np.mean(errs))
+
+    assert lag(2.0) < 0.8 * lag(1.0)  # 0.73 measured
 
 
 def test_fast_step_equals_line_by_line_reference() -> None:

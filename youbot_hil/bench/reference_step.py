@@ -27,7 +27,12 @@ class ReferenceStep:
         self.P = params.stkf.p0 * np.eye(24)
         self.window: deque[Array] = deque(maxlen=params.stkf.window)
         self.V = np.zeros((3, 3))
+        p = params.stkf
+        ts = 0.005  # the loop period the tests and the step bench use
+        self.r_spec = max(2.0 * (p.pose_sigma_m**2 + p.pose_resolution_m**2 / 12.0) / ts**2, 1e-12)
+        self.r = self.r_spec
         self.over_gate = 0
+        self.gate_open = 0
         self.k = 0
         self.e_prev: Array | None = None
         w = np.asarray(params.fren.width, dtype=float)
@@ -42,21 +47,25 @@ class ReferenceStep:
         if np.linalg.norm(omega) < p.omega_min:
             return
         H = np.kron(np.eye(3), omega.reshape(1, 8))  # eq. 5
-        R = p.r_floor * np.eye(3)
+        R = self.r * np.eye(3)  # D1
         M = H @ self.P @ H.T  # eq. 11
         v = y - H @ self.Jv  # eq. 7
-        if v @ np.linalg.inv(M + R) @ v <= p.nis_gate:  # D9
+        in_gate = v @ np.linalg.inv(M + R) @ v <= p.nis_gate
+        if self.gate_open > 0:  # D9: a change was seen, its next N samples are taken
+            self.gate_open -= 1
+        elif in_gate:  # D9
             self.over_gate = 0
         else:
             self.over_gate += 1
             if self.over_gate < p.nis_persist:
                 return
+            self.gate_open = p.window
         K = self.P @ H.T @ np.linalg.inv(M + R)  # eq. 6
         self.window.append(np.outer(v, v))
         C = sum(self.window) / len(self.window)  # eq. 9
         Q = p.q_weight * K @ C @ K.T  # eq. 8
         self.V = np.outer(v, v) if self.k == 0 else (p.v_weight * self.V + np.outer(v, v)) / (1 + p.v_weight)
-        N = self.V - H @ Q @ H.T - R  # eq. 11
+        N = self.V - H @ Q @ H.T - p.softening * R  # eq. 11, D1's softening
         b = np.trace(N) / np.trace(M)  # eq. 10
         lam = min(b, p.lambda_max) if b >= 1.0 else 1.0  # eq. 13
         self.P = (np.eye(24) - K @ H) @ self.P * lam + Q + p.q_floor * np.eye(24)  # eq. 6
@@ -65,6 +74,9 @@ class ReferenceStep:
         if tr > p.p_max_trace:
             self.P = self.P * (p.p_max_trace / tr)
         self.Jv = self.Jv + K @ v  # eq. 6
+        if p.r_adapt > 0.0 and in_gate:  # D1: Sage-Husa, bounded
+            lo, hi = p.r_bounds[0] * self.r_spec, p.r_bounds[1] * self.r_spec
+            self.r = (1 - p.r_adapt) * self.r + p.r_adapt * float(np.clip((v @ v - np.trace(M)) / 3, lo, hi))
         self.k += 1
 
     def fren(self, e: Array) -> Array:

@@ -62,10 +62,12 @@ class Phase(enum.Enum):
     TRACKING = "tracking"
 
 
-def make_estimator(params: ControllerParams, name: str, truth: Callable[[], Array] | None) -> JacobianEstimator:
-    """Build the named estimator."""
+def make_estimator(
+    params: ControllerParams, name: str, truth: Callable[[], Array] | None, ts: float
+) -> JacobianEstimator:
+    """Build the named estimator for a loop of period ts."""
     if name == "stkf":
-        return STKF(params.stkf)
+        return STKF(params.stkf, ts=ts)
     if name == "broyden":
         return Broyden(params.broyden)
     if name == "oracle":
@@ -92,7 +94,7 @@ class TaskSpaceController:
         self.params = params
         self.name = params.name
         self.ts = ts
-        self.estimator: JacobianEstimator = make_estimator(params, est_name, truth)
+        self.estimator: JacobianEstimator = make_estimator(params, est_name, truth, ts)
         self.gains: GainSchedule = make_gains(params, gains_name)
         self.smc = SlidingModeLaw(params.smc, np.asarray(params.omega_max, dtype=float))
         self.phase = Phase.IDLE

@@ -6,9 +6,16 @@ cost microseconds. The fading factor lambda_k (eqs. 10-13) inflates the covarian
 innovations are larger than the filter expects, so the estimate follows a changing Jacobian.
 
 Deviations from the printed equations, each needed by a real estimator (docs/control.md):
-  D1 measurement-noise floor: S = H P H^T + R, R = r I; the paper inverts H P H^T, singular at
-     omega ~ 0. R also enters N_k = V_k - H Q H^T - R (eq. 11), as in the standard strong tracking
-     filter (Zhou and Frank): without it, sensor noise alone drives lambda_k up.
+  D1 measurement noise from the sensor, adapted: S = H P H^T + R, R = r I (the paper inverts
+     H P H^T, singular at omega ~ 0). r starts at what the pose sensor's specified noise sigma and
+     resolution q give for y = Delta chi / Ts: 2 (sigma^2 + q^2 / 12) / Ts^2; it then follows the
+     innovations (Sage-Husa: r <- (1 - d) r + d (v^T v - tr H P H^T) / 3) on in-gate samples,
+     each sample clipped to the bounds to [r_bounds[0], r_bounds[1]] x the specified r. So the NIS is
+     consistent and the fading factor sees real change, not a mis-set noise level. R enters
+     N_k = V_k - H Q H^T - beta R (eq. 11) with the softening factor beta of the standard strong
+     tracking filter (Zhou and Frank): V_k (eq. 12) averages about two samples, so without beta
+     the chi-square spread of single innovations alone would set lambda_k > 1 on a quarter of the
+     steady steps.
   D2 update freeze: no update while ||omega|| < omega_min (nothing to learn, P would drift).
   D3 lambda cap: lambda_k <= lambda_max, so one outlier cannot blow the covariance up.
   D4 Q floor: q_floor I is added to P(k+1), so the filter never stops adapting.
@@ -25,8 +32,9 @@ Deviations from the printed equations, each needed by a real estimator (docs/con
      row (then they are taken until one falls below the gate). Without it, one glitch (feedback
      frames of two different SYNCs after a stall, a pose spike, the jump of a sudden link
      change) enters C (eq. 9) for N steps, Q_k inflates P to the D7 ceiling, and the estimate
-     leaves the excited subspace: seen over the bus as a divergence. A real change persists
-     and is taken after nis_persist samples; the fading factor does the rest.
+     leaves the excited subspace: seen over the bus as a divergence. A real change persists:
+     from its nis_persist-th sample on, the next N samples are all taken (the gate stays open
+     while the estimate converges to the new Jacobian); the fading factor does the rest.
   Eq. 6 prints P(k+1) = [I - K H P] lambda + Q; the dimensionally consistent form (I - K H) P is used.
   Eq. 8 prints Q = K C K; the dimensionally consistent Q = K C K^T is used.
 """
@@ -52,14 +60,22 @@ class STKFParams(BaseModel):
     window: int = Field(20, ge=1, le=10_000, description="N, innovations averaged in C (eq. 9)")
     v_weight: float = Field(0.95, gt=0.0, lt=1.0, description="weight of V_{k-1} in eq. 12 (paper: 0.95)")
     p0: float = Field(0.1, gt=0.0, description="P(0) = p0 I")
-    r_floor: float = Field(
-        1e-3, gt=0.0, description="D1: R = r_floor I, (m/s)^2; about 2 sigma_pose^2 / Ts^2 of the pose sensor"
+    pose_sigma_m: float = Field(
+        2e-5, ge=0.0, le=0.1, description="D1: the pose sensor's specified noise, standard deviation per axis (m)"
     )
+    pose_resolution_m: float = Field(1e-5, ge=0.0, le=0.1, description="D1: the pose sensor's quantum (m)")
+    r_adapt: float = Field(
+        0.002, ge=0.0, lt=1.0, description="D1: d of the Sage-Husa update of R (0: R stays as specified)"
+    )
+    r_bounds: tuple[float, float] = Field(
+        (0.01, 100.0), description="D1: R stays within these multiples of the specified R"
+    )
+    softening: float = Field(6.0, ge=1.0, description="D1: beta in N_k = V_k - H Q H^T - beta R (eq. 11)")
     omega_min: float = Field(1e-3, ge=0.0, description="D2: freeze below this ||omega||")
     lambda_max: float = Field(2.0, ge=1.0, description="D3: cap on lambda_k")
-    q_floor: float = Field(1e-7, ge=0.0, description="D4: added to the diagonal of P(k+1)")
+    q_floor: float = Field(1e-5, ge=0.0, description="D4: added to the diagonal of P(k+1)")
     p_max_trace: float = Field(240.0, gt=0.0, description="D7: ceiling on trace P")
-    q_weight: float = Field(0.5, gt=0.0, le=1.0, description="D8: kappa in Q_k = kappa K C K^T (paper: 1)")
+    q_weight: float = Field(0.1, gt=0.0, le=1.0, description="D8: kappa in Q_k = kappa K C K^T (paper: 1)")
     nis_gate: float = Field(
         100.0, gt=0.0, description="D9: refuse a sample with v^T S^-1 v above this (nominal p99.9 is about 2)"
     )
@@ -71,8 +87,14 @@ class STKF:
 
     name = "stkf"
 
-    def __init__(self, params: STKFParams | None = None, J0: Array | None = None) -> None:
+    def __init__(self, params: STKFParams | None = None, J0: Array | None = None, ts: float = 0.005) -> None:
         self.params = p = params or STKFParams()
+        lo, hi = p.r_bounds
+        if not 0.0 < lo <= 1.0 <= hi:
+            raise ValueError("r_bounds must hold 1: (low <= 1 <= high), low > 0")
+        # D1: the noise of y = Delta chi / Ts when chi carries sigma and a quantum q (uniform: q^2 / 12)
+        self.r_spec = max(2.0 * (p.pose_sigma_m**2 + p.pose_resolution_m**2 / 12.0) / (ts * ts), 1e-12)
+        self._r_lo, self._r_hi = lo * self.r_spec, hi * self.r_spec
         self._Jv = np.zeros(A_STATE)
         self.J = self._Jv.reshape(M_TASK, N_JOINT)  # view: J_v of eq. 4 is J row by row
         self.P = np.empty((A_STATE, A_STATE))
@@ -95,12 +117,14 @@ class STKF:
         self._tr_V = 0.0
         self.innovation = np.zeros(M_TASK)
         self.lam = 1.0
+        self.r = self.r_spec  #: R = r I, (m/s)^2 (D1)
         self.trace_p = 0.0
         self.frozen = True
         self.hk_eig = (math.nan, math.nan)
         self.nis = 0.0  #: v^T S^-1 v of the last sample (D9)
         self.rejected = 0  #: samples refused by the outlier gate since the last reset (D9)
         self._over_gate = 0
+        self._gate_open = 0
         self.k = 0
         self.reset(J0 if J0 is not None else np.zeros((M_TASK, N_JOINT)))
 
@@ -116,10 +140,12 @@ class STKF:
         self._cidx = 0
         self.k = 0
         self.lam = 1.0
+        self.r = self.r_spec
         self.trace_p = A_STATE * self.params.p0
         self.frozen = True
         self.rejected = 0
         self._over_gate = 0
+        self._gate_open = 0
 
     def update(self, omega: Array, y: Array) -> None:
         """One STKF step with omega(k) and y(k) = Delta chi / Ts (eqs. 5-13)."""
@@ -128,7 +154,7 @@ class STKF:
             self.frozen = True
             return
         self.frozen = False
-        r = p.r_floor
+        r = self.r
         PHt, K = self._PHt, self._K
         np.matmul(self._P3, omega, out=PHt)  # P H^T, block by block (eq. 5)
         M = omega @ self._PHt3  # M_k = H P H^T (eq. 11)
@@ -139,13 +165,16 @@ class STKF:
         a, b, c = v.tolist()
         (s00, s01, s02), (_, s11, s12), (_, _, s22) = Sinv.tolist()
         self.nis = nis = a * (s00 * a + 2.0 * (s01 * b + s02 * c)) + b * (s11 * b + 2.0 * s12 * c) + c * s22 * c
-        if nis <= p.nis_gate:  # D9
+        if self._gate_open > 0:  # D9: a change was seen; its next N samples are all taken
+            self._gate_open -= 1
+        elif nis <= p.nis_gate:  # D9
             self._over_gate = 0
         else:
             self._over_gate += 1
-            if self._over_gate < p.nis_persist:  # from the nis_persist-th in a row on, taken
+            if self._over_gate < p.nis_persist:
                 self.rejected += 1
                 return
+            self._gate_open = p.window  # the nis_persist-th in a row: a change, not a glitch
         np.matmul(PHt, Sinv, out=K)  # K_F = P H^T S^-1 (eq. 6)
         vvT = np.multiply.outer(v, v, out=self._vvT)
         # C(k) = 1/N sum of the last N v v^T (eq. 9): a running sum over a ring of N
@@ -166,7 +195,7 @@ class STKF:
         self._tr_V = vv if self.k == 0 else (p.v_weight * self._tr_V + vv) / (1.0 + p.v_weight)
         mu_min, mu_mid, mu_max = sym3_eigvals(M)
         tr_M = mu_min + mu_mid + mu_max  # tr M_k (eq. 11)
-        tr_N = self._tr_V - tr_HQHt - M_TASK * r  # tr N_k = tr(V_k - H Q_k H^T - R) (eq. 11, D1)
+        tr_N = self._tr_V - tr_HQHt - p.softening * M_TASK * r  # tr N_k = tr(V_k - H Q_k H^T - beta R) (eq. 11, D1)
         b = tr_N / tr_M if tr_M > 0.0 else 1.0  # eq. 10
         self.lam = lam = min(b, p.lambda_max) if b >= 1.0 else 1.0  # eq. 13, D3
         # P(k+1) = (I - K H) P lambda + Q_k (eq. 6) = lambda P + K (kappa C - lambda S) K^T,
@@ -181,7 +210,7 @@ class STKF:
         self._P_diag += p.q_floor  # D4
         np.add(P, P.T, out=self._Psym)  # D5
         np.multiply(self._Psym, 0.5, out=P)
-        tr = lam * self.trace_p + float(np.vdot(KD, K)) + A_STATE * p.q_floor  # tr P(k+1)
+        tr = float(self._P_diag.sum())  # tr P(k+1), summed: a running formula drifts when lambda > 1 repeats
         if tr > p.p_max_trace:  # D7
             P *= p.p_max_trace / tr
             tr = p.p_max_trace
@@ -189,4 +218,8 @@ class STKF:
         self._Jv += K @ v  # J_v(k+1) = J_v(k) + K_F v (eq. 6)
         # eq. 25: H K_F = M S^-1 = M (M + R)^-1, eigenvalues mu / (mu + r) for mu in eig(M)
         self.hk_eig = (mu_min / (mu_min + r), mu_max / (mu_max + r))
+        # D1: Sage-Husa, bounded: on in-gate samples, each clipped to the bounds before averaging
+        if p.r_adapt > 0.0 and nis <= p.nis_gate:
+            sample = min(max((vv - tr_M) / M_TASK, self._r_lo), self._r_hi)
+            self.r = (1.0 - p.r_adapt) * r + p.r_adapt * sample
         self.k += 1
