@@ -72,9 +72,14 @@ def _estimator_doc(J: list[list[float]], hk: list[float | None]) -> EstimatorDoc
         "lam": 1.2,
         "trace_p": 0.5,
         "innovation": [0.1, -0.2, 0.55],
-        "hk_eig": hk,
         "frozen": False,
         "rejected": 2,
+        "nis": 2.1,
+        "consistency": "ok",
+        "nis_window": 2.9,
+        "alignment": 0.99,
+        "excitation": hk,
+        "failing_windows": 0,
     }
 
 
@@ -86,7 +91,7 @@ def test_telemetry_payloads_validate_against_their_models() -> None:
     assert EstimatorTelemetry.model_validate_json(est).J[2][7] == 23.0
     assert EstimatorTelemetry.model_validate_json(est).rejected == 2
     nan = estimator_json(_estimator_doc(J, [None, None]))
-    assert EstimatorTelemetry.model_validate_json(nan).hk_eig == (None, None)
+    assert EstimatorTelemetry.model_validate_json(nan).excitation == (None, None)
     with pytest.raises(ValueError):  # a non-finite state is never put on the wire
         state_json(_state_doc([float("nan")] * 3, v8))
     with pytest.raises(ValueError):  # nor a vector of the wrong size

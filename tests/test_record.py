@@ -183,7 +183,7 @@ def state_json(k: int) -> bytes:
 def estimator_json(k: int) -> bytes:
     return EstimatorTelemetry(
         k=k, t=k * DT, stamp=T0 + k * DT, estimator="stkf", J=j_hat(k).tolist(), lam=1.0, trace_p=0.1,
-        innovation=(0.0,) * 3, hk_eig=(0.5, 1.5), frozen=False,
+        innovation=(0.0,) * 3, excitation=(0.5, 1.5), frozen=False,
     ).model_dump_json().encode()  # fmt: skip
 
 

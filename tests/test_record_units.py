@@ -98,7 +98,7 @@ def test_every_channel_schema_is_one_foxglove_reads() -> None:
     assert "J" not in est["properties"]  # a matrix: Foxglove has no form for it...
     assert est["allOf"][0]["properties"]["J"]["prefixItems"][0]["type"] == "array"  # ...the exact schema has
     # nullable items: a float64 array for Foxglove, whose items keyword covers no position of the tuple
-    assert est["properties"]["hk_eig"] == {"type": "array", "prefixItems": [{}, {}], "items": {"type": "number"}}
+    assert est["properties"]["excitation"] == {"type": "array", "prefixItems": [{}, {}], "items": {"type": "number"}}
     ev = json.loads(model_schema(Event))
     assert "reason" not in ev["properties"] and ev["allOf"][0]["properties"]["reason"]["anyOf"][1] == {"type": "null"}
 
@@ -106,10 +106,10 @@ def test_every_channel_schema_is_one_foxglove_reads() -> None:
 def test_stored_schemas_accept_exactly_what_the_models_accept() -> None:
     est = json.loads(model_schema(EstimatorTelemetry))
     ok = {"k": 1, "t": 0.0, "stamp": 1.0, "estimator": "stkf", "J": [[0.0] * 8] * 3, "lam": 1.0, "trace_p": 1.0}
-    ok |= {"innovation": [0.0, 0.0, 0.0], "hk_eig": [None, 1.5], "frozen": False}
+    ok |= {"innovation": [0.0, 0.0, 0.0], "excitation": [None, 1.5], "frozen": False}
     EstimatorTelemetry.model_validate(ok)
     jsonschema.validate(ok, est)
-    for bad in ({"hk_eig": [None, "x"]}, {"J": [[0.0] * 7] * 3}, {"extra": 1}, {"hk_eig": [1.0, 1.0, 1.0]}):
+    for bad in ({"excitation": [None, "x"]}, {"J": [[0.0] * 7] * 3}, {"extra": 1}, {"excitation": [1.0, 1.0, 1.0]}):
         with pytest.raises(ValidationError):
             EstimatorTelemetry.model_validate(ok | bad)
         with pytest.raises(jsonschema.ValidationError):

@@ -70,7 +70,7 @@ def test_every_recorded_message_is_valid_against_the_schema_stored_with_it(recor
         doc = m.json()
         checks[m.channel_id].validate(doc)  # raises, naming the message and the field, on the first bad one
         counts[m.topic] += 1
-        nulls[m.topic] += sum(v is None for v in doc.values()) + sum(v is None for v in doc.get("hk_eig", []))
+        nulls[m.topic] += sum(v is None for v in doc.values()) + sum(v is None for v in doc.get("excitation", []))
     keys = Keys("r1")
     assert rec.complete and counts[INVALID_TOPIC] == 0
     for topic in (keys.state, keys.estimator, keys.timing, keys.event, keys.sim_truth, LOG_TOPIC, CAN_TOPIC):

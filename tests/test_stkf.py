@@ -137,20 +137,6 @@ def test_freeze_below_excitation_changes_nothing() -> None:
     assert np.array_equal(f.P, P_before)
 
 
-def test_eq25_condition_reported_inside_0_2() -> None:
-    J, rng = _linear_system(7)
-    f = STKF(STKFParams())
-    for _ in range(200):
-        w = rng.normal(size=8) * 0.2
-        f.update(w, J @ w)
-        lo, hi = f.hk_eig
-        assert 0.0 <= lo <= hi < 2.0
-        HK = np.kron(np.eye(3), w[None, :]) @ f._K
-        eig = np.sort(np.linalg.eigvals(HK).real)
-        assert lo == pytest.approx(eig[0], abs=1e-9)
-        assert hi == pytest.approx(eig[-1], abs=1e-9)
-
-
 def test_lambda_capped() -> None:
     J, rng = _linear_system(8)
     f = STKF(STKFParams(lambda_max=1.3, nis_gate=1e300))  # D3 alone: no outlier gate

@@ -61,7 +61,7 @@ def _templates() -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     )  # fmt: skip
     est = EstimatorTelemetry(
         k=0, t=0.0, stamp=0.0, estimator="stkf", J=(v8, v8, v8), lam=1.0, trace_p=0.5, innovation=v3,
-        hk_eig=(0.4, 1.2), frozen=False,
+        excitation=(0.4, 1.2), frozen=False,
     )  # fmt: skip
     timing = TimingTelemetry(
         k=0, t=0.0, stamp=0.0, rate_hz=200.0, period_us=5000.0, jitter_p50_us=100.0, jitter_p99_us=900.0,

@@ -37,7 +37,7 @@ class Broyden:
         self.trace_p = 0.0
         self.frozen = True
         self.rejected = 0
-        self.hk_eig = (math.nan, math.nan)
+        self.nis = math.nan  # no covariance, no S
         if J0 is not None:
             self.reset(J0)
 

@@ -2,9 +2,11 @@
 
 This is the piece the loop manager calls: give it chi(k), the joint-space velocity measured
 over the last period and the desired chi_d, chi_d_dot; it returns omega(k). It first probes
-(probing.py) for J_hat(0), then tracks. Named variants, all behind the same interface:
-``stkf`` (STKF + FREN, the paper's method), ``broyden`` (Broyden + FREN), ``fixed``
-(STKF + fixed gains) and ``oracle`` (true Jacobian + FREN, for evaluation only).
+(probing.py) for J_hat(0), then tracks; a consistency monitor (consistency.py) watches the
+estimate and, when it stays inconsistent, makes the controller probe again. Named variants,
+all behind the same interface: ``stkf`` (STKF + FREN, the paper's method), ``broyden``
+(Broyden + FREN), ``fixed`` (STKF + fixed gains) and ``oracle`` (true Jacobian + FREN, for
+evaluation only).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from youbot_hil.control.broyden import Broyden, BroydenParams
+from youbot_hil.control.consistency import ConsistencyMonitor, ConsistencyParams
 from youbot_hil.control.estimator import M_TASK, N_JOINT, Array, JacobianEstimator
 from youbot_hil.control.gains import FREN, FixedGains, FixedGainsParams, FRENParams, GainSchedule
 from youbot_hil.control.oracle import Oracle
@@ -48,6 +51,7 @@ class ControllerParams(BaseModel):
     fixed: FixedGainsParams = FixedGainsParams()
     smc: SMCParams = SMCParams()
     probe: ProbeParams = ProbeParams()
+    consistency: ConsistencyParams = ConsistencyParams()
     omega_max: Omega8 = Field(
         (0.8, 0.8, 1.0, 1.5708, 1.5708, 1.5708, 1.5708, 1.5708),
         description="limits on omega: vx, vy (m/s), wz (rad/s), arm joints (rad/s, youBot: pi/2)",
@@ -103,6 +107,9 @@ class TaskSpaceController:
         self.e = np.zeros(M_TASK)
         self.y = np.zeros(M_TASK)
         self.omega = np.zeros(N_JOINT)
+        self.monitor = ConsistencyMonitor(params.consistency)
+        self.reprobe_reason: str | None = None  #: set when a sustained inconsistency started a re-probe
+        self._predicted = np.zeros(M_TASK)
         self._chi_prev = np.zeros(M_TASK)
         self._have_prev = False
         self._inv_ts = 1.0 / ts
@@ -140,8 +147,9 @@ class TaskSpaceController:
         self._chi_prev[...] = chi
         self._have_prev = True
         if self.phase is Phase.TRACKING:
-            if have_y:
-                self.estimator.update(omega_measured, self.y)
+            if have_y and self._estimate(omega_measured):
+                self._reprobe()
+                return self.omega
             e = np.subtract(chi, chi_d, out=self.e)  # e(k) = chi(k) - chi_d(k) (eq. 26)
             G = self.gains.update(e)  # eq. 31
             self.omega[...] = self.smc.step(e, G, self.estimator.J, chi_d_dot)
@@ -151,6 +159,7 @@ class TaskSpaceController:
                 self.prober.record(omega_measured, self.y)
             if self.prober.done:
                 self.estimator.reset(self.prober.fit())
+                self.monitor.reset()
                 self.has_estimate = True
                 self.prober = None
                 self.phase = Phase.TRACKING
@@ -161,3 +170,22 @@ class TaskSpaceController:
         else:
             self.omega[...] = 0.0
         return self.omega
+
+    def _estimate(self, omega_measured: Array) -> bool:
+        """The estimator's update and the monitor's view of it; True on a sustained inconsistency."""
+        est = self.estimator
+        np.matmul(est.J, omega_measured, out=self._predicted)  # what J_hat(k) predicted, before the update
+        rejected = est.rejected
+        est.update(omega_measured, self.y)
+        if est.frozen or est.rejected != rejected:
+            return False  # a sample the estimator did not use says nothing about it
+        m = self.monitor
+        return m.observe(omega_measured, self.y, self._predicted, est.nis, est.lam) and m.sustained and m.params.reprobe
+
+    def _reprobe(self) -> None:
+        """Drop J_hat and probe again where the tool is (the tracker holds afterwards)."""
+        self.reprobe_reason = self.monitor.verdict
+        self.monitor.reset()
+        self.forget()
+        self.start()
+        self.omega[...] = 0.0

@@ -28,7 +28,7 @@ class JacobianEstimator(Protocol):
     innovation: Array  #: v(k) = Delta chi / Ts - J_hat omega, shape (3,)
     frozen: bool  #: True when the last update was skipped for lack of excitation
     rejected: int  #: samples refused as outliers since the last reset (0 where not applicable)
-    hk_eig: tuple[float, float]  #: min and max eigenvalue of H K_F (eq. 25); NaN where not applicable
+    nis: float  #: v^T S^-1 v of the last sample (NaN for an estimator without S)
 
     def reset(self, J0: Array) -> None:
         """Restart from the initial estimate J0 (3x8)."""

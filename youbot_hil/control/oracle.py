@@ -28,7 +28,7 @@ class Oracle:
         self.trace_p = 0.0
         self.frozen = False
         self.rejected = 0
-        self.hk_eig = (math.nan, math.nan)
+        self.nis = math.nan  # no covariance, no S
 
     def reset(self, J0: Array) -> None:
         """Ignore J0: the oracle always knows."""

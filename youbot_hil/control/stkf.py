@@ -47,7 +47,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
-from youbot_hil.control.linalg import spd3_inverse, sym3_eigvals
+from youbot_hil.control.linalg import spd3_inverse
 
 A_STATE = M_TASK * N_JOINT  #: a = 24, eq. 4
 
@@ -120,7 +120,6 @@ class STKF:
         self.r = self.r_spec  #: R = r I, (m/s)^2 (D1)
         self.trace_p = 0.0
         self.frozen = True
-        self.hk_eig = (math.nan, math.nan)
         self.nis = 0.0  #: v^T S^-1 v of the last sample (D9)
         self.rejected = 0  #: samples refused by the outlier gate since the last reset (D9)
         self._over_gate = 0
@@ -193,8 +192,7 @@ class STKF:
         # tr V_k = (0.95 tr V_{k-1} + v^T v) / 1.95, so no 3x3 matrix is kept.
         vv = float(v @ v)
         self._tr_V = vv if self.k == 0 else (p.v_weight * self._tr_V + vv) / (1.0 + p.v_weight)
-        mu_min, mu_mid, mu_max = sym3_eigvals(M)
-        tr_M = mu_min + mu_mid + mu_max  # tr M_k (eq. 11)
+        tr_M = float(M[0, 0] + M[1, 1] + M[2, 2])  # tr M_k (eq. 11)
         tr_N = self._tr_V - tr_HQHt - p.softening * M_TASK * r  # tr N_k = tr(V_k - H Q_k H^T - beta R) (eq. 11, D1)
         b = tr_N / tr_M if tr_M > 0.0 else 1.0  # eq. 10
         self.lam = lam = min(b, p.lambda_max) if b >= 1.0 else 1.0  # eq. 13, D3
@@ -216,8 +214,6 @@ class STKF:
             tr = p.p_max_trace
         self.trace_p = tr
         self._Jv += K @ v  # J_v(k+1) = J_v(k) + K_F v (eq. 6)
-        # eq. 25: H K_F = M S^-1 = M (M + R)^-1, eigenvalues mu / (mu + r) for mu in eig(M)
-        self.hk_eig = (mu_min / (mu_min + r), mu_max / (mu_max + r))
         # D1: Sage-Husa, bounded: on in-gate samples, each clipped to the bounds before averaging
         if p.r_adapt > 0.0 and nis <= p.nis_gate:
             sample = min(max((vv - tr_M) / M_TASK, self._r_lo), self._r_hi)

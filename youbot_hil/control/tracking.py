@@ -85,7 +85,14 @@ class ProbeDone:
     cycles: int
 
 
-Note = Started | StreamStopped | ProbeDone
+@dataclass(frozen=True)
+class Reprobe:
+    """The consistency monitor found J_hat inconsistent for windows in a row: probing again, then holding."""
+
+    reason: str
+
+
+Note = Started | StreamStopped | ProbeDone | Reprobe
 
 
 class Tracker:
@@ -197,4 +204,9 @@ class Tracker:
             self._probe_cycles = self._probe_cycles + 1 if self.phase == "probing" else 1
             self.phase = "probing"
         self.omega[...] = ctrl.step(chi, omega_measured, self.chi_d, self.chi_d_dot)
+        if ctrl.reprobe_reason is not None:  # the trajectory is not resumed on a new estimate: hold here
+            notes.append(Reprobe(ctrl.reprobe_reason))
+            ctrl.reprobe_reason = None
+            self.traj, self.seq, self.t0 = Hold(chi.copy()), 0, now
+            self.phase = "probing"
         return self.omega

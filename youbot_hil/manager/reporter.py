@@ -16,7 +16,7 @@ from typing import Any, Protocol
 
 from pydantic import Field
 
-from youbot_hil.control.tracking import Note, ProbeDone, Started
+from youbot_hil.control.tracking import Note, ProbeDone, Reprobe, Started
 from youbot_hil.infra.events import SUMMARY_S, EventLog, LimitedEvents, TokenBucket
 from youbot_hil.infra.settings import Section
 from youbot_hil.protocol.inbound import Rejection
@@ -83,6 +83,11 @@ class Reporter:
         elif isinstance(note, ProbeDone):
             detail = {"cycles": note.cycles, "estimator": estimator}
             self.events.put("info", "probe done: J_hat(0) fitted, tracking", reason="probe done", detail=detail)
+        elif isinstance(note, Reprobe):
+            detail = {"verdict": note.reason, "estimator": estimator}
+            self.events.put(
+                "warning", "estimator inconsistent: probing J_hat again, then holding", reason="reprobe", detail=detail
+            )
         else:
             self.events.put("warning", "setpoint stream stopped: holding", reason="setpoint timeout")
 

@@ -96,7 +96,7 @@ def publish_telemetry(loop: LoopView, now: float) -> None:
         )
         stats.late_cause = None  # said once
     if k % tel.estimator_decimation == 0:
-        est = ctrl.estimator
+        est, mon = ctrl.estimator, ctrl.monitor
         loop.out.estimator(
             estimator_json(
                 {
@@ -108,9 +108,14 @@ def publish_telemetry(loop: LoopView, now: float) -> None:
                     "lam": est.lam,
                     "trace_p": est.trace_p,
                     "innovation": est.innovation.tolist(),
-                    "hk_eig": [_finite(est.hk_eig[0]), _finite(est.hk_eig[1])],
                     "frozen": est.frozen,
                     "rejected": est.rejected,
+                    "nis": _finite(est.nis),
+                    "consistency": mon.verdict,
+                    "nis_window": _finite(mon.nis_window),
+                    "alignment": _finite(mon.alignment),
+                    "excitation": [_finite(mon.excitation[0]), _finite(mon.excitation[1])],
+                    "failing_windows": mon.failing_windows,
                 }
             )
         )

@@ -129,6 +129,10 @@ class StateTelemetry(Wire):
     )
 
 
+#: the consistency monitor's verdict (youbot_hil.control.consistency)
+Consistency = Literal["pending", "ok", "unexcited", "nis_high", "nis_low", "fading", "misaligned"]
+
+
 class EstimatorTelemetry(Wire):
     """``…/telemetry/estimator``, decimated."""
 
@@ -140,9 +144,18 @@ class EstimatorTelemetry(Wire):
     lam: float
     trace_p: float
     innovation: Vec3
-    hk_eig: tuple[float | None, float | None] = Field(description="eq. 25: eig(H K_F) min, max (in (0, 2))")
     frozen: bool
     rejected: int = Field(0, description="samples the estimator refused as outliers (STKF D9) since its reset")
+    nis: float | None = Field(None, description="v^T S^-1 v of the last sample (null: an estimator without S)")
+    consistency: Consistency = Field("pending", description="the consistency monitor's verdict on its last window")
+    nis_window: float | None = Field(None, description="mean NIS of the last window (chi-square(3): near 3)")
+    alignment: float | None = Field(
+        None, description="cosine of the motion J_hat predicted and the motion measured, last window"
+    )
+    excitation: tuple[float | None, float | None] = Field(
+        (None, None), description="min, max eigenvalue of the last window's mean omega omega^T"
+    )
+    failing_windows: int = Field(0, description="failing windows in a row (a re-probe at fail_windows)")
 
 
 class TimingTelemetry(Wire):

@@ -64,9 +64,14 @@ class EstimatorDoc(TypedDict):
     lam: float
     trace_p: float
     innovation: list[float]
-    hk_eig: list[float | None]
     frozen: bool
     rejected: int
+    nis: float | None
+    consistency: str
+    nis_window: float | None
+    alignment: float | None
+    excitation: list[float | None]
+    failing_windows: int
 
 
 def state_json(doc: StateDoc) -> bytes:

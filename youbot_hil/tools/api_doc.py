@@ -178,9 +178,14 @@ def examples() -> dict[str, list[tuple[str, BaseModel]]]:
         lam=1.02,
         trace_p=0.84,
         innovation=(0.0001, -0.0002, 0.0),
-        hk_eig=(0.41, 1.37),
         frozen=False,
         rejected=0,
+        nis=2.4,
+        consistency="ok",
+        nis_window=2.9,
+        alignment=0.998,
+        excitation=(1.2e-9, 0.031),
+        failing_windows=0,
     )
     timing = TimingTelemetry(
         k=12_000,
