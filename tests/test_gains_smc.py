@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -79,3 +80,23 @@ def test_feedforward_adds_desired_velocity() -> None:
     ff.step(np.zeros(3), np.ones(3), J, v)
     assert np.allclose(paper.nu, 0.0)
     assert np.allclose(ff.nu, v)
+
+
+def test_variable_damping_grows_towards_a_singularity() -> None:
+    """Away from a singularity delta is `damping`; at one (rank 2) it is `damping_max`; in between it grows."""
+    p = SMCParams(damping=0.02, damping_max=0.1, singular_threshold=0.1)
+    law = SlidingModeLaw(p, np.full(8, 100.0))
+    U = np.linalg.qr(np.random.default_rng(3).normal(size=(8, 3)))[0].T  # orthonormal rows
+    deltas = []
+    for sigma_min in (1.0, 0.1, 0.05, 0.0):
+        J = np.diag([1.0, 0.8, sigma_min]) @ U  # singular values 1, 0.8, sigma_min
+        law.step(np.array([0.001, 0.0, 0.001]), np.ones(3), J, np.zeros(3))
+        deltas.append(law.damping2)
+    assert deltas[0] == pytest.approx(p.damping**2)
+    assert deltas[1] == pytest.approx(p.damping**2, rel=1e-6)  # at the threshold: not yet
+    assert deltas[1] < deltas[2] < deltas[3]
+    assert deltas[3] == pytest.approx(p.damping_max**2)
+    J = np.diag([1.0, 0.8, 0.0]) @ U
+    om = law.step(np.array([0.0, 0.0, 0.01]), np.ones(3), J, np.zeros(3))
+    # bounded at the singularity: a damped least-squares step never exceeds |nu| / (2 delta)
+    assert np.linalg.norm(om) <= np.linalg.norm(law.nu) / (2.0 * p.damping_max) + 1e-12
