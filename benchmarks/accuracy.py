@@ -1,8 +1,8 @@
 """Accuracy on the paper's circle: offline (the model, no bus) and over the bus (all processes).
 
-Offline: every controller (STKF-FREN-SMC, the oracle Jacobian with the same SMC, Broyden,
-fixed gains), both modes, nominal, with 0.1 mm pose noise, and with a 10 % link-length change
-in the middle of the first lap (the oracle keeps the old model). Over the bus: the selectable
+Offline: every controller (STKF-FREN-SMC, the oracles of the nominal and of the true model with the same SMC, Broyden,
+fixed gains, frozen J0), both modes, nominal, with 0.1 mm pose noise, and with a 10 % link-length change
+in the middle of the first lap (oracle_nominal keeps the old model). Over the bus: the selectable
 controllers and both modes, and the emulator's faults (1 % frame loss, pose dropouts) during
 the circle. Metrics over the second lap; Jacobian error against the emulator's ground truth.
 """
@@ -19,7 +19,7 @@ from youbot_hil.control.trajectory import Circle
 from youbot_hil.evaluation.circle_run import CircleRun
 from youbot_hil.evaluation.circle_run import run as run_circle
 
-CONTROLLERS = ("stkf", "oracle", "broyden", "fixed")
+CONTROLLERS = ("stkf", "oracle_nominal", "oracle_true", "broyden", "fixed_gains", "frozen")
 
 
 def _params(name: str, mode: str) -> ControllerParams:
@@ -37,7 +37,7 @@ def offline(quick: bool) -> list[dict[str, Any]]:
     rows = []
     for mode in ("paper",) if quick else ("paper", "feedforward"):
         for scenario, kw in scenarios[:1] if quick and mode != "paper" else scenarios:
-            for name in CONTROLLERS if not quick or scenario == "nominal" else ("stkf", "oracle"):
+            for name in CONTROLLERS if not quick or scenario == "nominal" else ("stkf", "oracle_nominal"):
                 r = run_offline(OfflineSpec(controller=_params(name, mode), circle=Circle(), **kw))
                 s = r.summary()
                 rows.append(
@@ -64,7 +64,7 @@ def over_the_bus(quick: bool, workdir: Path | None = None) -> list[dict[str, Any
         runs += [
             ("stkf", "feedforward", "nominal", []),
             ("broyden", "paper", "nominal", []),
-            ("fixed", "paper", "nominal", []),
+            ("fixed_gains", "paper", "nominal", []),
             ("stkf", "paper", "frame loss 1 %", [{"fault": "frame_loss", "value": 0.01}]),
             ("stkf", "paper", "pose dropout 0.2 s", [{"fault": "pose_dropout", "duration_s": 0.2, "at_s": 0.0}]),
         ]

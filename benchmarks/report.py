@@ -218,8 +218,10 @@ def generate(results: Path, docs: Path) -> Path:
     if res:
         rows = res["rows"]
         out.append(
-            "Second lap of two (40 s), 200 Hz. `oracle` = the true Jacobian of the *nominal* model with the same "
-            "SMC (the limit of this control law; after a link change it keeps the old model).\n\n"
+            "Second lap of two (40 s), 200 Hz. `oracle_nominal` = the Jacobian of the *nominal* model with the same "
+            "SMC (after a link change it keeps the old model); `oracle_true` = the world's current Jacobian (the "
+            "limit of this control law); `frozen` = the probe's J0, never updated. Rows measured before the rename "
+            "say `oracle` (= oracle_nominal) and `fixed` (= fixed_gains).\n\n"
         )
         out.append(
             _table(
@@ -241,7 +243,7 @@ def generate(results: Path, docs: Path) -> Path:
 
     res = _section(out, results, "accuracy_bus", "Accuracy over the bus (emulator, daemon and recorder as processes)")
     if res:
-        out.append("The oracle cannot run here: the daemon is model-free and offers no way to give it the model.\n\n")
+        out.append("The oracles cannot run here: the daemon is model-free and offers no way to give it the model.\n\n")
         out.append(
             _table(
                 res["rows"],

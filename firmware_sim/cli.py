@@ -17,10 +17,11 @@ from pathlib import Path
 
 
 def _offline(argv: Sequence[str]) -> int:
+    from youbot_hil.control.controller import ControllerName
     from youbot_hil.system.config import ConfigError, load_daemon_config
 
     p = argparse.ArgumentParser(prog="firmware-sim offline", description="the closed loop against the model, no bus")
-    p.add_argument("--controller", choices=["stkf", "broyden", "oracle", "fixed"], default="stkf")
+    p.add_argument("--controller", choices=list(typing.get_args(ControllerName)), default="stkf")
     p.add_argument("--mode", choices=["paper", "feedforward"], default="paper")
     p.add_argument("--rate", type=float, default=200.0, help="control rate (Hz)")
     p.add_argument("--laps", type=float, default=2.0)

@@ -17,16 +17,16 @@ from youbot_hil.control.controller import ControllerParams
 def paper_runs() -> dict[str, float]:
     return {
         name: run_offline(OfflineSpec(controller=ControllerParams(name=name))).metrics.rms_error_mm
-        for name in ("stkf", "oracle", "fixed")
+        for name in ("stkf", "oracle_nominal", "fixed_gains")
     }
 
 
-def test_stkf_within_1_5x_of_oracle(paper_runs: dict[str, float]) -> None:
-    assert paper_runs["stkf"] <= 1.5 * paper_runs["oracle"]
+def test_stkf_within_1_5x_of_oracle_nominal(paper_runs: dict[str, float]) -> None:
+    assert paper_runs["stkf"] <= 1.5 * paper_runs["oracle_nominal"]
 
 
 def test_stkf_fren_below_fixed_gains(paper_runs: dict[str, float]) -> None:
-    assert paper_runs["stkf"] < paper_runs["fixed"]
+    assert paper_runs["stkf"] < paper_runs["fixed_gains"]
 
 
 def test_tracks_the_circle_to_millimetres(paper_runs: dict[str, float]) -> None:

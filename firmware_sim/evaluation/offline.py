@@ -108,7 +108,7 @@ def run_offline(spec: OfflineSpec) -> OfflineReport:
             plant.kinematics = YoubotKinematics(plant.kinematics.geometry.scaled(spec.link_change))
             changed = True
 
-    truth = hw.nominal_jacobian if spec.controller.name == "oracle" else None
+    truth = {"oracle_nominal": hw.nominal_jacobian, "oracle_true": hw.true_jacobian}.get(spec.controller.name)
     res = offline.run(
         cfg.manager(),
         hw,

@@ -2,6 +2,15 @@
 
 J(k+1) = J(k) + alpha (y - J omega) omega^T / (omega^T omega + mu). It has no covariance and
 no fading, so it shows what the STKF's adaptation buys.
+
+So that it is a fair baseline it gets the STKF's D9 outlier gate (stkf.py): without it one
+glitch or the one-sample jump of a sudden change enters the secant step at full weight. Broyden
+has no innovation covariance S, so the gate normalises the innovation by a running estimate of
+its own per-axis variance: nis = v^T v / sigma2, sigma2 an exponential average of v^T v / 3 over
+the accepted samples (floored at var_floor), so a consistent stream sits near 3 like the STKF's
+v^T S^-1 v (chi-square with 3 degrees of freedom). A sample with nis > nis_gate is not used (J
+and sigma2 untouched) unless nis_persist such samples came in a row: a real change persists and
+is taken, exactly as in the STKF.
 """
 
 from __future__ import annotations
@@ -15,17 +24,22 @@ from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
 
 
 class BroydenParams(BaseModel):
-    """Tuning of the Broyden update."""
+    """Tuning of the Broyden update and of its outlier gate."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     alpha: float = Field(0.1, gt=0.0, le=1.0, description="step size of the rank-one update")
     mu: float = Field(1e-4, gt=0.0, description="regulariser of omega^T omega")
     omega_min: float = Field(1e-3, ge=0.0, description="freeze below this ||omega||")
+    nis_gate: float = Field(100.0, gt=0.0, description="refuse a sample with v^T v / sigma2 above this (STKF's D9)")
+    nis_persist: int = Field(5, ge=1, description="take the sample anyway when this many in a row exceed it (D9)")
+    var_weight: float = Field(0.02, gt=0.0, le=1.0, description="weight of a new sample in sigma2 (about 50 samples)")
+    var0: float = Field(1e-4, gt=0.0, description="sigma2 after a reset, (m/s)^2 per axis")
+    var_floor: float = Field(1e-6, gt=0.0, description="lower bound of sigma2, (m/s)^2 (the pose quantum's rate)")
 
 
 class Broyden:
-    """Rank-one secant update of J_hat."""
+    """Rank-one secant update of J_hat, behind the D9 outlier gate."""
 
     name = "broyden"
 
@@ -37,6 +51,9 @@ class Broyden:
         self.trace_p = 0.0
         self.frozen = True
         self.rejected = 0
+        self.nis = 0.0  #: v^T v / sigma2 of the last sample (the gate's statistic)
+        self.sigma2 = self.params.var0
+        self._over_gate = 0
         self.hk_eig = (math.nan, math.nan)
         if J0 is not None:
             self.reset(J0)
@@ -45,14 +62,28 @@ class Broyden:
         """Restart from J0."""
         self.J[...] = J0
         self.frozen = True
+        self.rejected = 0
+        self.sigma2 = self.params.var0
+        self._over_gate = 0
 
     def update(self, omega: Array, y: Array) -> None:
-        """J += alpha v omega^T / (omega^T omega + mu), v = y - J omega."""
+        """J += alpha v omega^T / (omega^T omega + mu), v = y - J omega, unless the gate refuses v."""
         p = self.params
         ww = float(omega @ omega)
         if math.sqrt(ww) < p.omega_min:
             self.frozen = True
             return
         self.frozen = False
-        np.subtract(y, self.J @ omega, out=self.innovation)
-        self.J += np.multiply.outer(self.innovation, omega * (p.alpha / (ww + p.mu)))
+        v = self.innovation
+        np.subtract(y, self.J @ omega, out=v)
+        vv = float(v @ v)
+        self.nis = vv / self.sigma2
+        if self.nis <= p.nis_gate:  # D9, as in the STKF
+            self._over_gate = 0
+        else:
+            self._over_gate += 1
+            if self._over_gate < p.nis_persist:
+                self.rejected += 1
+                return
+        self.sigma2 = max(p.var_floor, (1.0 - p.var_weight) * self.sigma2 + p.var_weight * vv / M_TASK)
+        self.J += np.multiply.outer(v, omega * (p.alpha / (ww + p.mu)))

@@ -3,8 +3,10 @@
 This is the piece the loop manager calls: give it chi(k), the joint-space velocity measured
 over the last period and the desired chi_d, chi_d_dot; it returns omega(k). It first probes
 (probing.py) for J_hat(0), then tracks. Named variants, all behind the same interface:
-``stkf`` (STKF + FREN, the paper's method), ``broyden`` (Broyden + FREN), ``fixed``
-(STKF + fixed gains) and ``oracle`` (true Jacobian + FREN, for evaluation only).
+``stkf`` (STKF + FREN, the paper's method), ``broyden`` (Broyden with the STKF's outlier gate
++ FREN), ``fixed_gains`` (STKF + fixed gains), ``frozen`` (J_hat(0) of the probe, never updated,
++ FREN), and for evaluation only ``oracle_nominal`` / ``oracle_true`` (the Jacobian of the nominal
+model / of the world as it is now, from the truth callable the offline runner gives, + FREN).
 """
 
 from __future__ import annotations
@@ -18,19 +20,22 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from youbot_hil.control.broyden import Broyden, BroydenParams
 from youbot_hil.control.estimator import M_TASK, N_JOINT, Array, JacobianEstimator
+from youbot_hil.control.frozen import Frozen
 from youbot_hil.control.gains import FREN, FixedGains, FixedGainsParams, FRENParams, GainSchedule
 from youbot_hil.control.oracle import Oracle
 from youbot_hil.control.probing import ProbeParams, Prober
 from youbot_hil.control.smc import SlidingModeLaw, SMCParams
 from youbot_hil.control.stkf import STKF, STKFParams
 
-ControllerName = Literal["stkf", "broyden", "fixed", "oracle"]
+ControllerName = Literal["stkf", "broyden", "fixed_gains", "frozen", "oracle_nominal", "oracle_true"]
 #: controller name -> (estimator, gain schedule)
 VARIANTS: dict[str, tuple[str, str]] = {
     "stkf": ("stkf", "fren"),
     "broyden": ("broyden", "fren"),
-    "fixed": ("stkf", "fixed"),
-    "oracle": ("oracle", "fren"),
+    "fixed_gains": ("stkf", "fixed"),
+    "frozen": ("frozen", "fren"),
+    "oracle_nominal": ("oracle", "fren"),
+    "oracle_true": ("oracle", "fren"),
 }
 
 Omega8 = tuple[float, float, float, float, float, float, float, float]
@@ -68,6 +73,8 @@ def make_estimator(params: ControllerParams, name: str, truth: Callable[[], Arra
         return STKF(params.stkf)
     if name == "broyden":
         return Broyden(params.broyden)
+    if name == "frozen":
+        return Frozen()
     if name == "oracle":
         if truth is None:
             raise ValueError("the oracle needs the true Jacobian (evaluation only)")

@@ -83,7 +83,7 @@ class Setpoint(Wire):
 
 
 CommandName = Literal["activate", "deactivate", "estop", "reset", "controller"]
-ControllerChoice = Literal["stkf", "broyden", "fixed"]
+ControllerChoice = Literal["stkf", "broyden", "fixed_gains", "frozen"]
 
 
 class Command(Wire):

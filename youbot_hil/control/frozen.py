@@ -1,0 +1,39 @@
+"""Frozen "estimator": J_hat stays the probe's J_hat(0), never updated (an evaluation baseline).
+
+It shows what the online estimation buys at all: the same sliding-mode law on the initial
+least-squares fit of the start-up probe (probing.py). The update only computes the innovation
+v(k) = Delta chi / Ts - J_hat omega (eq. 7) for telemetry and the evaluation's NIS-like figures.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
+
+
+class Frozen:
+    """J_hat(k) = J_hat(0) for every k."""
+
+    name = "frozen"
+
+    def __init__(self, J0: Array | None = None) -> None:
+        self.J = np.zeros((M_TASK, N_JOINT))
+        self.innovation = np.zeros(M_TASK)
+        self.lam = 1.0
+        self.trace_p = 0.0
+        self.frozen = True
+        self.rejected = 0
+        self.hk_eig = (math.nan, math.nan)
+        if J0 is not None:
+            self.reset(J0)
+
+    def reset(self, J0: Array) -> None:
+        """Take J0 and keep it."""
+        self.J[...] = J0
+
+    def update(self, omega: Array, y: Array) -> None:
+        """No update: only the innovation v(k) = y - J_hat omega (eq. 7)."""
+        np.subtract(y, self.J @ omega, out=self.innovation)
