@@ -31,7 +31,6 @@ class OfflineSpec:
 
     controller: ControllerParams = field(default_factory=ControllerParams)
     rate_hz: float = 200.0
-    physics_hz: float = 1000.0
     circle: Circle = field(default_factory=lambda: Circle(radius=0.5, height=0.55, laps=2.0, duration=40.0))
     plant: PlantParams = field(default_factory=PlantParams)
     pose_noise_m: float = 0.0  #: standard deviation of the pose sensor, per axis
@@ -96,9 +95,7 @@ def run_offline(spec: OfflineSpec) -> OfflineReport:
     cfg = daemon_config(spec.controller, spec.rate_hz)
     clock = offline.SimClock()
     plant = Plant(spec.plant, YoubotKinematics())
-    hw = SimulatedYoubot(
-        plant, clock, cfg.period, spec.physics_hz, spec.pose_noise_m, spec.pose_resolution_m, spec.seed
-    )
+    hw = SimulatedYoubot(plant, clock, cfg.period, spec.pose_noise_m, spec.pose_resolution_m, spec.seed)
     home = plant.chi()
     changed = False
 

@@ -24,14 +24,13 @@ from youbot_hil.protocol.youbot import DRIVE_TICKS_PER_RAD, N_DRIVES, NODE_ORDER
 
 
 class SimulatedYoubot:
-    """The plant behind the Hardware interface; physics stepped at physics_hz between reads."""
+    """The plant behind the Hardware interface; physics integrated exactly from one read to the next."""
 
     def __init__(
         self,
         plant: Plant,
         clock: SimClock,
         period: float,
-        physics_hz: float = 1000.0,
         pose_noise_m: float = 0.0,
         pose_resolution_m: float = 1e-5,
         seed: int = 0,
@@ -40,7 +39,6 @@ class SimulatedYoubot:
         self.nominal = YoubotKinematics()  #: what an oracle of the nominal model believes
         self.clock = clock
         self.period = period
-        self.substeps = max(1, round(physics_hz * period))
         self.pose_noise_m = pose_noise_m
         self.pose_resolution_m = pose_resolution_m
         self.rng = np.random.default_rng(seed)
@@ -88,10 +86,7 @@ class SimulatedYoubot:
     def read(self, deadline: float) -> Feedback:
         """SYNC: advance the world to now, apply the last command, sample encoders and pose."""
         now = self.clock.monotonic()
-        steps = max(0, round((now - self._t) / (self.period / self.substeps)))
-        dt = self.period / self.substeps
-        for _ in range(steps):
-            self.plant.step(dt)
+        self.plant.advance(now - self._t)  # the targets were held since the last SYNC: exact (plant.py)
         self._t = now
         self.plant.target[...] = self._pending if self._enabled else 0.0
         self._enabled = self._enable_asked

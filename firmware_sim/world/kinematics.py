@@ -41,6 +41,7 @@ class ArmGeometry:
     # Tool point on joint 5's axis past its flange, chosen so that the candle pose is at the
     # paper's home height z = 0.648 (the paper's model omits the URDF's x offsets).
     tool: float = 0.067
+    droop: float = 0.0  # rad added to joint 2's pitch (an arm bent down by a payload)
     lower: tuple[float, ...] = (-169 * DEG, -65 * DEG, -151 * DEG, -102.5 * DEG, -167.5 * DEG)
     upper: tuple[float, ...] = (169 * DEG, 90 * DEG, 146 * DEG, 102.5 * DEG, 167.5 * DEG)
 
@@ -64,7 +65,7 @@ class YoubotKinematics:
     def _plane(self, theta: Array) -> tuple[float, float, float, float, list[float], list[float]]:
         """Planar chain after joint 1: reach r, height h, and their derivatives wrt theta 2-4."""
         g = self.geometry
-        t2, t3, t4 = float(theta[1]), float(theta[2]), float(theta[3])
+        t2, t3, t4 = float(theta[1]) + g.droop, float(theta[2]), float(theta[3])
         p2, p3, p4 = t2, t2 + t3, t2 + t3 + t4
         s2, c2, s3, c3, s4, c4 = (
             math.sin(p2),
