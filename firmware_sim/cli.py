@@ -2,6 +2,7 @@
 
 ``firmware-sim [--can BUS] [--config FILE] [--robot NAME]`` serves the bus;
 ``firmware-sim offline ...`` runs the controller against the model with no bus;
+``firmware-sim evaluate ...`` runs every controller, mode and scenario offline over seeds (issue 13);
 ``firmware-sim inject FAULT ...`` breaks a running emulator on purpose;
 ``firmware-sim bench ...`` measures the emulator against a minimal SYNC/RPDO driver.
 """
@@ -82,6 +83,50 @@ def _offline(argv: Sequence[str]) -> int:
     return 0
 
 
+def _evaluate(argv: Sequence[str]) -> int:
+    from firmware_sim.evaluation import evaluate as ev
+
+    p = argparse.ArgumentParser(
+        prog="firmware-sim evaluate",
+        description="every controller x mode x scenario offline over seeds: RMS, max, recovery, lambda, NIS and "
+        "the Jacobian error in the excited directions, per window (transient: first 5 s of the setpoint; steady: "
+        "last lap; after_change: 5 s from the change at t = 10 s). Runs use both cores (one process each).",
+    )
+    p.add_argument("--seeds", type=int, default=None, help="seeds per row (default 5; --quick: 2)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="2 seeds and shorter runs: 1.5 laps in 30 s instead of 2 in 40 s (steady window: the last 10 s, "
+        "half a lap); laps_10 keeps its 10 laps. About 5 minutes on 2 cores.",
+    )
+    p.add_argument("--controller", action="append", choices=ev.CONTROLLERS, help="only these (repeatable)")
+    p.add_argument("--mode", action="append", choices=ev.MODES, help="only these (repeatable)")
+    p.add_argument("--scenario", action="append", choices=ev.SCENARIOS, help="only these (repeatable)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
+    p.add_argument("--json", action="store_true", help="print the list of rows as JSON")
+    p.add_argument("--out", type=Path, default=None, help="also write rows, extras and timing to this JSON file")
+    a = p.parse_args(argv)
+    seeds = a.seeds if a.seeds is not None else 2 if a.quick else 5
+    if seeds < 1:
+        print("firmware-sim evaluate: --seeds must be >= 1", file=sys.stderr)
+        return 2
+    doc = ev.evaluate(
+        seeds,
+        a.controller or ev.CONTROLLERS,
+        a.mode or ev.MODES,
+        a.scenario or ev.SCENARIOS,
+        workers=a.workers,
+        quick=a.quick,
+    )
+    if a.out:
+        a.out.write_text(json.dumps(doc, indent=1) + "\n")
+    if a.json:
+        print(json.dumps(doc["rows"]))
+    else:
+        print(ev.markdown_table(doc))
+    return 0
+
+
 def _serve(argv: Sequence[str]) -> int:
     from firmware_sim.config import load_emulator_config
     from firmware_sim.serve import serve
@@ -141,6 +186,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] == "offline":
         return _offline(args[1:])
+    if args and args[0] == "evaluate":
+        return _evaluate(args[1:])
     if args and args[0] == "inject":
         return _inject(args[1:])
     if args and args[0] == "bench":

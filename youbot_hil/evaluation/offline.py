@@ -4,7 +4,8 @@ It runs ``manager.loop.ControlLoop`` (the very loop of ``youbot-hil run``: its l
 inputs, supervision, tracking, controller and telemetry) against a hardware component it is
 given (dependency injection: the emulator's simulated youBot, which youbot_hil never imports),
 on a clock whose sleep only moves time forward. An operator script activates the robot and sends
-one setpoint once the probe is done; the run's history is rebuilt from the loop's own state
+one setpoint once the probe is done (and, if asked, more setpoints at given times along the
+first one's trajectory: a trajectory change); the run's history is rebuilt from the loop's own state
 telemetry, as a recording's is. So offline figures come from the daemon's cycle, faster than
 real time.
 """
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -111,6 +112,8 @@ class _Script:
     sent: bool = False
     approach_s: float | None = None  #: from the daemon's event about the setpoint
     probe_cycles: int = 0
+    offset: float | None = None  #: loop time minus trajectory time, once the first setpoint's trajectory runs
+    later_sent: int = 0  #: how many of the later setpoints were sent
 
 
 @dataclass
@@ -137,11 +140,15 @@ def run(
     true_jacobian: Callable[[], Array] | None = None,
     on_cycle: CycleHook | None = None,
     timeout_s: float = 600.0,
+    later: Sequence[tuple[float, Setpoint]] = (),
 ) -> OfflineResult:
     """Bring up, activate, probe, follow ``setpoint`` for duration_s past its approach; the history.
 
     ``truth``: the oracle's Jacobian (evaluation only); ``true_jacobian``: the world's, for the
     Jacobian error of every cycle. ``timeout_s`` of simulated time ends a run that never gets there.
+    ``later``: (time along the first setpoint's trajectory, setpoint) pairs, sent in order when
+    that time comes; the history's time axis runs on through them (duration_s counts from the
+    first trajectory's start).
     """
     wall0 = time.perf_counter()
     inbound, outbound = ScriptInbound(), MemoryOutbound()
@@ -170,6 +177,13 @@ def run(
         t_traj = None
         if script.approach_s is not None and st["setpoint_seq"] == setpoint.seq:
             t_traj = st["traj_t"] - script.approach_s
+            script.offset = st["t"] - t_traj
+        elif script.offset is not None and any(st["setpoint_seq"] == sp.seq for _, sp in later[: script.later_sent]):
+            t_traj = st["t"] - script.offset
+        if t_traj is not None:
+            if script.later_sent < len(later) and t_traj >= later[script.later_sent][0]:
+                inbound.queue.append(later[script.later_sent][1])
+                script.later_sent += 1
             jerr = float("nan")
             if true_jacobian is not None:
                 J = true_jacobian()
