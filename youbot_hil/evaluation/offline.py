@@ -154,7 +154,7 @@ def run(
     inbound, outbound = ScriptInbound(), MemoryOutbound()
     loop = ControlLoop(settings, hardware, inbound, outbound, clock=clock, truth=truth, logger=QuietLog())
     start = clock.monotonic()
-    rows: list[tuple[dict[str, Any], float]] = []  # (state telemetry, Jacobian error) on the trajectory
+    rows: list[tuple[dict[str, Any], float, float]] = []  # (state telemetry, Jacobian error, t) on the trajectory
     script = _Script()
 
     def after_cycle() -> bool:
@@ -188,7 +188,7 @@ def run(
             if true_jacobian is not None:
                 J = true_jacobian()
                 jerr = float(np.linalg.norm(loop.controller.estimator.J - J)) / max(float(np.linalg.norm(J)), 1e-12)
-            rows.append((st, jerr))
+            rows.append((st, jerr, t_traj))
         if on_cycle is not None:
             on_cycle(loop, t_traj)
         if st["lifecycle"] == "fault":
@@ -198,7 +198,7 @@ def run(
     loop.run(until=after_cycle)
     approach = script.approach_s or 0.0
     hist = RunHistory(
-        t=np.array([r[0]["traj_t"] - approach for r in rows]),
+        t=np.array([r[2] for r in rows]),
         chi=np.array([r[0]["chi"] for r in rows]).reshape(-1, 3),
         chi_d=np.array([r[0]["chi_d"] for r in rows]).reshape(-1, 3),
         G=np.array([r[0]["G"] for r in rows]).reshape(-1, 3),
