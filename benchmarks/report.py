@@ -199,6 +199,60 @@ def _hostile(out: list[str], results: Path) -> None:
     out.append("\n" + "\n".join(f"- {goal}: **{_f(ok)}**" for goal, ok in r["goals"].items()) + "\n")
 
 
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return a / b if a is not None and b not in (None, 0.0) else None
+
+
+def _evaluation(out: list[str], results: Path) -> None:
+    """firmware-sim evaluate: the STKF against every baseline, per mode, scenario and window; the full table."""
+    from firmware_sim.evaluation.evaluate import markdown_table
+
+    r = _section(out, results, "evaluation", "Evaluation: the estimators told apart (`firmware-sim evaluate`)")
+    if not r:
+        return
+    out.append(
+        f"{r['seeds']} seeds per row{' (quick: 1.5 laps in 30 s, steady = the last 10 s)' if r.get('quick') else ''}, "
+        f"{r['runs']} runs in {r['wall_s']:.0f} s on both cores. RMS and max of the *true* error (the world's chi), "
+        "means over seeds. Columns: [control.md](control.md#evaluation).\n"
+    )
+    rows = {(x["controller"], x["mode"], x["scenario"], x["window"]): x for x in r["rows"]}
+    base = ("oracle_true", "broyden", "fixed_gains", "frozen", "oracle_nominal")
+    table: list[dict[str, Any]] = []
+    keys = [(b, m) for m in ("feedforward", "paper") for b in base]
+    better = dict.fromkeys(keys, 0)
+    cells = dict.fromkeys(keys, 0)
+    losses: dict[tuple[str, str], list[str]] = {k: [] for k in keys}
+    for (c, mode, scen, win), x in rows.items():
+        if c != "stkf":
+            continue
+        line = {"mode": mode, "scenario": scen, "window": win, "stkf": x["rms_mm"]}
+        for b in base:
+            ratio = _ratio(x["rms_mm"], rows.get((b, mode, scen, win), {}).get("rms_mm"))
+            line[b] = ratio
+            if ratio is not None and win != "transient" and (b, mode) in cells:
+                cells[b, mode] += 1
+                if ratio <= 1.0:
+                    better[b, mode] += 1
+                else:
+                    losses[b, mode].append(f"{scen}/{win} ({ratio:.2f}x)")
+        table.append(line)
+    out.append("STKF RMS (mm) and its ratio to each baseline's RMS (below 1: the STKF is better):\n\n")
+    out.append(
+        _table(
+            table,
+            [("mode", "mode"), ("scenario", "scenario"), ("window", "window"), ("stkf", "STKF RMS (mm)")]
+            + [(b, f"/ {b}") for b in base],
+            3,
+        )
+    )
+    out.append("\nWhere the STKF wins and where it loses (steady and after-change windows, RMS):\n\n")
+    for k in keys:
+        if cells[k]:
+            lost = "; worse in " + ", ".join(losses[k]) if losses[k] else ""
+            out.append(f"- {k[1]}, against {k[0]}: better or equal in {better[k]} of {cells[k]}{lost}.\n")
+    out.append("\nThe full table:\n\n" + markdown_table(r) + "\n")
+
+
 def generate(results: Path, docs: Path) -> Path:
     """Write docs/results.md (and its figures in docs/img/)."""
     out = [
@@ -240,6 +294,8 @@ def generate(results: Path, docs: Path) -> Path:
                 "offline, paper mode, second lap",
             )
             out.append("\n![offline accuracy](img/accuracy_offline.png)\n")
+
+    _evaluation(out, results)
 
     res = _section(out, results, "accuracy_bus", "Accuracy over the bus (emulator, daemon and recorder as processes)")
     if res:

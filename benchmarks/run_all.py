@@ -4,7 +4,8 @@
 
 Each job writes benchmarks/results/<name>.json with the machine it ran on and the date; the
 report (benchmarks/report.py) is rebuilt from whatever results exist, so jobs can be re-run
-one at a time. ``--quick`` finishes in under 3 minutes on the project's 2-core machines.
+one at a time. ``--quick`` finishes in under 3 minutes on the project's 2-core machines (it
+leaves out the evaluation, ``firmware-sim evaluate``, unless ``--only evaluation`` names it).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from benchmarks import accuracy, alloc, report, scale
+from firmware_sim.evaluation import evaluate
 from youbot_hil.bench import hostile, loop, step, zenoh_latency
 from youbot_hil.bench import record as record_bench
 
@@ -101,6 +103,7 @@ def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
         ("step", lambda: step.run(steps=5_000 if quick else 20_000)),
         ("alloc", lambda: alloc.run(cycles=2000 if quick else 6000)),
         ("accuracy_offline", lambda: {"rows": accuracy.offline(quick)}),
+        ("evaluation", lambda: evaluate.evaluate(seeds=2 if quick else 5, quick=quick)),
         ("accuracy_bus", lambda: {"rows": accuracy.over_the_bus(quick)}),
         ("loop", lambda: _loop_matrix(quick)),
         ("zenoh", lambda: zenoh_latency.run(n=60 if quick else 300, interval_s=0.05)),
@@ -119,7 +122,8 @@ def main() -> int:
     a = p.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     console = Console()
-    todo = [(n, f) for n, f in jobs(a.quick) if not a.only or n in a.only]
+    # the evaluation alone takes about 5 minutes even quick: in --quick only when named in --only
+    todo = [(n, f) for n, f in jobs(a.quick) if (n in a.only if a.only else not (a.quick and n == "evaluation"))]
     failed = []
     t_all = time.monotonic()
     with Progress(
