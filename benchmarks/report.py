@@ -212,7 +212,9 @@ def _evaluation(out: list[str], results: Path) -> None:
         return
     out.append(
         f"{r['seeds']} seeds per row{' (quick: 1.5 laps in 30 s, steady = the last 10 s)' if r.get('quick') else ''}, "
-        f"{r['runs']} runs in {r['wall_s']:.0f} s on both cores. RMS and max of the *true* error (the world's chi), "
+        f"{r['runs']} runs in {r['wall_s']:.0f} s on both cores"
+        + (f" ({r['cpu_s']:.0f} s of CPU in the runs)" if "cpu_s" in r else "")
+        + ". RMS and max of the *true* error (the world's chi), "
         "means over seeds. Columns: [control.md](control.md#evaluation).\n"
     )
     rows = {(x["controller"], x["mode"], x["scenario"], x["window"]): x for x in r["rows"]}

@@ -105,6 +105,7 @@ def _evaluate(argv: Sequence[str]) -> int:
     p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
     p.add_argument("--json", action="store_true", help="print the list of rows as JSON")
     p.add_argument("--out", type=Path, default=None, help="also write rows, extras and timing to this JSON file")
+    p.add_argument("--no-progress", action="store_true", help="no line per finished run on stderr")
     a = p.parse_args(argv)
     seeds = a.seeds if a.seeds is not None else 2 if a.quick else 5
     if seeds < 1:
@@ -117,6 +118,7 @@ def _evaluate(argv: Sequence[str]) -> int:
         a.scenario or ev.SCENARIOS,
         workers=a.workers,
         quick=a.quick,
+        progress=not a.no_progress,
     )
     if a.out:
         a.out.write_text(json.dumps(doc, indent=1) + "\n")

@@ -35,10 +35,12 @@ probe's amplitudes, so J_hat(0) and the whole run differ from seed to seed.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
 import os
 import statistics
+import sys
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -141,6 +143,7 @@ def _perturbed(job: Job, params: PlantParams) -> tuple[PlantParams, ControllerPa
 
 def run_job(job: Job) -> dict[str, Any]:
     """One run: per window the figures of this seed, and the base heading's drift."""
+    cpu0 = time.process_time()
     laps, duration = (10.0, 200.0) if job.scenario == "laps_10" else (1.5, 30.0) if job.quick else (2.0, 40.0)
     circle = Circle(radius=0.5, height=0.55, laps=laps, duration=duration)
     plant_params, ctrl = _perturbed(job, PAYLOAD if job.scenario == "payload" else PlantParams())
@@ -205,6 +208,7 @@ def run_job(job: Job) -> dict[str, Any]:
     if job.scenario in CHANGES:
         windows["after_change"] = (CHANGE_AT_S, CHANGE_AT_S + WINDOW_S)
     out: dict[str, Any] = {"job": job, "faults": faults, "wall_s": res.wall_s, "windows": {}}
+    out["cpu_s"] = time.process_time() - cpu0
     for name, (a, b) in windows.items():
         m = (t >= a) & (t <= b)
         if not m.any() or faults:
@@ -268,13 +272,27 @@ def jobs(
     return out
 
 
-def run_all(todo: Sequence[Job], workers: int | None = None) -> list[dict[str, Any]]:
-    """Run the jobs over the machine's cores (a process each)."""
+def run_all(todo: Sequence[Job], workers: int | None = None, progress: bool = False) -> list[dict[str, Any]]:
+    """Run the jobs over the machine's cores (a process each); ``progress``: a line per run on stderr."""
     n = max(1, min(workers or os.cpu_count() or 1, len(todo)))
-    if n == 1:
-        return [run_job(j) for j in todo]
-    with multiprocessing.get_context("spawn").Pool(n) as pool:
-        return list(pool.imap_unordered(run_job, todo, chunksize=1))
+    out: list[dict[str, Any]] = []
+    with contextlib.ExitStack() as stack:
+        if n == 1:
+            done: Iterable[dict[str, Any]] = map(run_job, todo)
+        else:
+            pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(n))
+            done = pool.imap_unordered(run_job, todo, chunksize=1)
+        for r in done:
+            out.append(r)
+            if progress:
+                j = r["job"]
+                print(
+                    f"{len(out)}/{len(todo)} {j.controller} {j.mode} {j.scenario} seed {j.seed}: "
+                    f"{r['cpu_s']:.1f} s CPU{' FAULT ' + '; '.join(r['faults']) if r['faults'] else ''}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+    return out
 
 
 def _mean(xs: Iterable[float | None]) -> float | None:
@@ -333,10 +351,11 @@ def evaluate(
     scenarios: Sequence[str] = SCENARIOS,
     workers: int | None = None,
     quick: bool = False,
+    progress: bool = False,
 ) -> dict[str, Any]:
-    """The whole evaluation: rows, extras, and how long it took."""
+    """The whole evaluation: rows, extras, and how long it took (wall, and CPU summed over the runs)."""
     t0 = time.perf_counter()
-    results = run_all(jobs(seeds, controllers, modes, scenarios, quick), workers)
+    results = run_all(jobs(seeds, controllers, modes, scenarios, quick), workers, progress)
     rows, extras = aggregate(results)
     return {
         "rows": rows,
@@ -345,6 +364,7 @@ def evaluate(
         "quick": quick,
         "runs": len(results),
         "wall_s": time.perf_counter() - t0,
+        "cpu_s": sum(r["cpu_s"] for r in results),
     }
 
 
