@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from youbot_hil.control.controller import ControllerParams
+from youbot_hil.protocol.joint_space import JointSpace
 
 Array = NDArray[np.float64]
 
@@ -35,6 +36,8 @@ class ReferenceStep:
         self.width = w
         self.beta = np.asarray(params.fren.beta, dtype=float)
         self.omega_max = np.asarray(params.omega_max, dtype=float)
+        self.T = JointSpace().to_drives  # omega (8) -> 9 drive velocities, the fixed wheel geometry
+        self.omega_prev = np.zeros(8)
 
     def stkf(self, omega: Array, y: Array) -> None:
         """Eqs. 5-13 with D1-D9."""
@@ -78,7 +81,7 @@ class ReferenceStep:
         return G
 
     def step(self, chi: Array, chi_prev: Array, omega_meas: Array, chi_d: Array, chi_d_dot: Array, ts: float) -> Array:
-        """One full cycle: estimator update, gains, sliding mode, damped pseudo-inverse, limits."""
+        """One full cycle: estimator update, gains, sliding mode, damped pseudo-inverse, limits (no q)."""
         self.stkf(omega_meas, (chi - chi_prev) / ts)
         e = chi - chi_d  # eq. 26
         de = np.zeros(3) if self.e_prev is None else e - self.e_prev
@@ -95,7 +98,12 @@ class ReferenceStep:
         if sigma_min < smc.singular_threshold:  # variable damping near singularities
             d2 += max(0.0, smc.damping_max**2 - d2) * (1.0 - (sigma_min / smc.singular_threshold) ** 2)
         omega: Array = J.T @ np.linalg.inv(J @ J.T + d2 * np.eye(3)) @ nu  # eq. 29
-        worst = np.max(np.abs(omega) / self.omega_max)
+        act = self.p.actuators  # limits: speed over omega and the 9 drives, then acceleration
+        worst = max(np.max(np.abs(omega) / self.omega_max), np.max(np.abs(self.T @ omega) / np.array(act.speed_max)))
         if worst > 1.0:
             omega = omega / worst
+        change = np.max(np.abs(self.T @ (omega - self.omega_prev)) / (np.array(act.accel_max) * ts))
+        if change > 1.0:
+            omega = self.omega_prev + (omega - self.omega_prev) / change
+        self.omega_prev = omega
         return omega

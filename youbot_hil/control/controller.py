@@ -10,6 +10,7 @@ over the last period and the desired chi_d, chi_d_dot; it returns omega(k). It f
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Callable
 from typing import Literal
 
@@ -19,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from youbot_hil.control.broyden import Broyden, BroydenParams
 from youbot_hil.control.estimator import M_TASK, N_JOINT, Array, JacobianEstimator
 from youbot_hil.control.gains import FREN, FixedGains, FixedGainsParams, FRENParams, GainSchedule
+from youbot_hil.control.limits import ActuatorParams
 from youbot_hil.control.oracle import Oracle
 from youbot_hil.control.probing import ProbeParams, Prober
 from youbot_hil.control.smc import SlidingModeLaw, SMCParams
@@ -51,6 +53,9 @@ class ControllerParams(BaseModel):
     omega_max: Omega8 = Field(
         (0.8, 0.8, 1.0, 1.5708, 1.5708, 1.5708, 1.5708, 1.5708),
         description="limits on omega: vx, vy (m/s), wz (rad/s), arm joints (rad/s, youBot: pi/2)",
+    )
+    actuators: ActuatorParams = Field(
+        ActuatorParams(), description="the drives' speed, acceleration and position limits; the null-space task"
     )
 
 
@@ -94,7 +99,8 @@ class TaskSpaceController:
         self.ts = ts
         self.estimator: JacobianEstimator = make_estimator(params, est_name, truth)
         self.gains: GainSchedule = make_gains(params, gains_name)
-        self.smc = SlidingModeLaw(params.smc, np.asarray(params.omega_max, dtype=float))
+        self.smc = SlidingModeLaw(params.smc, np.asarray(params.omega_max, dtype=float), params.actuators, ts)
+        self.fault: str | None = None  #: why the last step could not give a finite omega (zero was returned)
         self.phase = Phase.IDLE
         self.prober: Prober | None = None
         self.has_estimate = False
@@ -107,8 +113,9 @@ class TaskSpaceController:
 
     def start(self) -> None:
         """Begin: probe for J_hat(0) unless an estimate is held (or probing is off), then track."""
-        self.smc.reset()
+        self.smc.restart()
         self._have_prev = False
+        self.fault = None
         if self.params.probe.enabled and not self.has_estimate:
             self.prober = Prober(self.params.probe, self.ts)
             self.phase = Phase.PROBING
@@ -129,8 +136,18 @@ class TaskSpaceController:
         self._have_prev = False
         self.smc.reset()
 
-    def step(self, chi: Array, omega_measured: Array, chi_d: Array, chi_d_dot: Array) -> Array:
-        """omega(k) from chi(k), omega measured over the last period, chi_d(k), chi_d_dot(k)."""
+    def hold(self) -> None:
+        """This cycle commands zero (a stale pose): a gap, and the next command ramps up from rest."""
+        self.mark_gap()
+        self.smc.commanded(np.zeros(N_JOINT))
+
+    def step(self, chi: Array, omega_measured: Array, chi_d: Array, chi_d_dot: Array, q: Array | None = None) -> Array:
+        """omega(k) from chi(k), omega measured over the last period, chi_d(k), chi_d_dot(k).
+
+        ``q``: the joint positions (base x, y, phi from odometry, then the 5 arm joints), for the
+        null-space task and the position limits; without it omega = J^+ nu, limited in speed and
+        acceleration. Always a finite omega: when one is not possible it is zero and ``fault`` says why.
+        """
         have_y = self._have_prev
         if have_y:
             np.subtract(chi, self._chi_prev, out=self.y)
@@ -142,7 +159,12 @@ class TaskSpaceController:
                 self.estimator.update(omega_measured, self.y)
             e = np.subtract(chi, chi_d, out=self.e)  # e(k) = chi(k) - chi_d(k) (eq. 26)
             G = self.gains.update(e)  # eq. 31
-            self.omega[...] = self.smc.step(e, G, self.estimator.J, chi_d_dot)
+            J = self.estimator.J
+            if not (np.isfinite(J).all() and math.isfinite(self.estimator.trace_p)):
+                return self._refuse("J_hat or P not finite")
+            self.omega[...] = self.smc.step(e, G, J, chi_d_dot, q)
+            if not self.smc.finite:
+                return self._refuse("omega not finite (error, gains or joint positions not finite)")
         elif self.phase is Phase.PROBING:
             assert self.prober is not None
             if have_y:
@@ -156,6 +178,14 @@ class TaskSpaceController:
                 self.omega[...] = 0.0
             else:
                 self.omega[...] = self.prober.command()
+            self.smc.commanded(self.omega)
         else:
             self.omega[...] = 0.0
+        return self.omega
+
+    def _refuse(self, reason: str) -> Array:
+        """No finite command: zero, and the reason for the manager (which faults)."""
+        self.fault = self.fault or reason
+        self.omega[...] = 0.0
+        self.smc.commanded(self.omega)
         return self.omega

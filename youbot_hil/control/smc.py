@@ -9,8 +9,15 @@ chi_d_dot to nu (an extension, not in the paper), which removes the lag a pure f
 has on a moving target. J^+ = J^T (J J^T + delta^2 I)^-1 stays bounded near singularities; the
 damping grows as the smallest singular value of J_hat falls below a threshold (variable damping,
 Nakamura and Hanafusa), so that holding at a singular pose (the candle, the paper's home) does not
-turn small errors into large joint rates. omega is scaled as a whole to respect per-joint limits,
-so its direction never changes.
+turn small errors into large joint rates.
+
+With the drives' limits (limits.py) the law adds a secondary task in the null space of J_hat,
+omega = J^+ nu + (I - J^+ J) z = z + J^+ (nu - J z) (eq. 29 extended; not in the paper): heading
+hold and joint-limit avoidance, from the joint positions q; an arm joint at a position limit that
+omega moves further in is dropped from J^+ (its column zeroed), and omega is solved again. Then
+omega is scaled as a whole against the 8 task-space and 9 drive speed limits (its direction never
+changes) and its change against the drives' acceleration limits. A non-finite omega is never
+returned: the law returns zero and says so (``finite``).
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
+from youbot_hil.control.limits import N_ARM, ActuatorLimiter, ActuatorParams, JointLimits
 from youbot_hil.control.linalg import spd3_inverse, sym3_eigvals
 
 Mode = Literal["paper", "feedforward"]
@@ -46,33 +54,58 @@ class SMCParams(BaseModel):
 class SlidingModeLaw:
     """Computes omega(k) from e(k), G(k), J_hat(k) and chi_d_dot(k); buffers allocated once."""
 
-    def __init__(self, params: SMCParams, omega_max: Array) -> None:
+    def __init__(
+        self, params: SMCParams, omega_max: Array, actuators: ActuatorParams | None = None, ts: float = 0.005
+    ) -> None:
         self.params = params
         self._inv_eps = 1.0 / params.epsilon
         self._d2_min = params.damping**2
         self._d2_span = max(0.0, params.damping_max**2 - self._d2_min)
         self._thr2 = params.singular_threshold**2
         self.damping2 = self._d2_min
-        self._inv_limit = 1.0 / np.asarray(omega_max, dtype=float)
-        if self._inv_limit.shape != (N_JOINT,) or not np.all(np.isfinite(self._inv_limit)):
-            raise ValueError("omega_max must be 8 positive limits")
+        omega_max = np.asarray(omega_max, dtype=float)
+        if actuators is None:  # omega_max alone: no drive limits, no secondary task
+            self.limiter = ActuatorLimiter(omega_max, None, None, ts)
+            self.joints: JointLimits | None = None
+        else:
+            self.limiter = ActuatorLimiter.of(actuators, omega_max, ts)
+            self.joints = JointLimits(actuators)
         self._feedforward = params.mode == "feedforward"
         self.e_prev = np.zeros(M_TASK)
         self.de = np.zeros(M_TASK)
         self.s = np.zeros(M_TASK)
         self.nu = np.zeros(M_TASK)
         self.omega = np.zeros(N_JOINT)
-        self.scale = 1.0  #: factor the joint limits applied to omega (1.0 = none)
+        self.dropped = np.zeros(N_JOINT, dtype=bool)  #: columns zeroed for J^+ this step (joints at a limit)
+        self.finite = True  #: False: this step's omega was not finite and zero was returned
         self._A = np.empty((M_TASK, M_TASK))
         self._Ainv = np.empty((M_TASK, M_TASK))
+        self._Jw = np.empty((M_TASK, N_JOINT))
+        self._r = np.empty(M_TASK)
         self._first = True
+
+    @property
+    def scale(self) -> float:
+        """Factor the speed limits applied to omega (1.0 = none)."""
+        return self.limiter.scale
 
     def reset(self) -> None:
         """Forget Delta e history (next step uses Delta e = 0)."""
         self._first = True
 
-    def step(self, e: Array, G: Array, J: Array, chi_d_dot: Array) -> Array:
-        """omega(k) for error e(k), gains G(k), estimate J_hat(k); returns self.omega."""
+    def restart(self) -> None:
+        """A new activation: the drives stand still, and the heading to hold is taken afresh."""
+        self._first = True
+        self.limiter.prev[...] = 0.0
+        if self.joints is not None:
+            self.joints.heading_ref = None
+
+    def commanded(self, omega: Array) -> None:
+        """What was sent this cycle when the law did not run (probe, hold): the next change starts there."""
+        self.limiter.prev[...] = omega
+
+    def step(self, e: Array, G: Array, J: Array, chi_d_dot: Array, q: Array | None = None) -> Array:
+        """omega(k) for error e(k), gains G(k), estimate J_hat(k), joint positions q; returns self.omega."""
         # The 3-vectors are done on Python floats: at this size that beats numpy's dispatch.
         ek = e.tolist()
         if self._first:
@@ -88,18 +121,44 @@ class SlidingModeLaw:
         self.de[:] = de
         self.s[:] = s
         self.nu[:] = nu
+        omega = self.omega
+        self.dropped[...] = False
+        joints = self.joints
+        if joints is None or q is None:
+            self._solve(J, None)
+        else:
+            z = joints.secondary(q)
+            self._solve(J, z)
+            Jw = self._Jw
+            for _ in range(N_ARM):  # drop the joints omega drives into a limit, solve again
+                new = [k for k in joints.blocked(q, omega, self.limiter.prev) if not self.dropped[k]]
+                if not new:
+                    break
+                if not self.dropped.any():
+                    Jw[...] = J
+                self.dropped[new] = True
+                Jw[:, new] = 0.0
+                self._solve(Jw, z)
+        self.finite = bool(np.isfinite(omega).all())
+        if not self.finite:
+            omega[...] = 0.0
+            return omega
+        return self.limiter.apply(omega)
+
+    def _solve(self, J: Array, z: Array | None) -> None:
+        """self.omega = J^+ nu (eq. 29), or z + J^+ (nu - J z) = J^+ nu + (I - J^+ J) z with z."""
         A = np.matmul(J, J.T, out=self._A)
         sigma2_min = sym3_eigvals(A)[0]  # smallest squared singular value of J_hat
         d2 = self._d2_min
         if sigma2_min < self._thr2:
             d2 += self._d2_span * (1.0 - max(0.0, sigma2_min) / self._thr2)
         self.damping2 = d2
-        omega = self.omega
-        np.matmul(J.T, spd3_inverse(A, self._Ainv, shift=d2) @ self.nu, out=omega)  # eq. 29, damped J^+
-        worst = float(np.max(np.abs(omega) * self._inv_limit))
-        if worst > 1.0 and math.isfinite(worst):
-            self.scale = 1.0 / worst
-            omega *= self.scale
+        r = self._r
+        if z is None:
+            r[...] = self.nu
         else:
-            self.scale = 1.0
-        return omega
+            np.matmul(J, z, out=r)
+            np.subtract(self.nu, r, out=r)
+        np.matmul(J.T, spd3_inverse(A, self._Ainv, shift=d2) @ r, out=self.omega)  # eq. 29, damped J^+
+        if z is not None:
+            self.omega += z

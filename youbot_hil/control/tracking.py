@@ -148,17 +148,19 @@ class Tracker:
         paired: bool,
         hold: bool,
         notes: list[Note],
+        q: Array | None = None,
     ) -> Array:
         """omega for this cycle of an active robot; notes gets what the operator should hear of.
 
         ``sample``: this cycle's feedback is complete with a fresh pose; ``paired``: it pairs with
-        the SYNCs as the last one did; ``hold``: the pose is stale, do not move.
+        the SYNCs as the last one did; ``hold``: the pose is stale, do not move; ``q``: the joint
+        positions (odometry, arm joints) for the controller's limits.
         """
         if ctrl.phase is Phase.IDLE:
             ctrl.start()
             self._gap = True
         if hold:
-            ctrl.mark_gap()
+            ctrl.hold()
             self._gap = True
             self.phase = "holding"
             self.omega[...] = 0.0
@@ -196,5 +198,5 @@ class Tracker:
             self.chi_d_dot[...] = 0.0
             self._probe_cycles = self._probe_cycles + 1 if self.phase == "probing" else 1
             self.phase = "probing"
-        self.omega[...] = ctrl.step(chi, omega_measured, self.chi_d, self.chi_d_dot)
+        self.omega[...] = ctrl.step(chi, omega_measured, self.chi_d, self.chi_d_dot, q)
         return self.omega

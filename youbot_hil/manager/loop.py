@@ -14,6 +14,7 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import structlog
 
 from youbot_hil.control.controller import Phase, TaskSpaceController
@@ -193,9 +194,13 @@ class ControlLoop:
             return DriveCommand.ENABLE, tr.omega
         notes: list[Note] = []
         fresh = fb.pose_fresh and fb.complete
-        omega = tr.cycle(self.controller, now, fb.chi, fb.omega, fresh, fb.paired, verdict.hold, notes)
+        omega = tr.cycle(self.controller, now, fb.chi, fb.omega, fresh, fb.paired, verdict.hold, notes, fb.q)
         for note in notes:
             self.reporter.note(note, self.controller.estimator.name)
+        if self.controller.fault is not None or not np.isfinite(omega).all():  # never a non-finite command
+            omega[...] = 0.0
+            self._fault(f"controller: {self.controller.fault or 'omega not finite'}")
+            return DriveCommand.FAULT_STOP, omega
         return DriveCommand.ENABLE, omega
 
     # ================================================================= intents

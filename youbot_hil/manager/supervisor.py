@@ -3,16 +3,19 @@
 Checked once per cycle against the hardware's Feedback: emergency messages, heartbeat loss (or a
 node leaving Operational), a node's feedback missing for N cycles in a row (a hold, with zero
 velocity, after fewer: the robot does not move blind), a drive reporting
-Fault or a statusword that names no state, send errors for N cycles in a row, and a stale or
-missing pose (hold first, then fault). Each verdict carries a reason an operator can act on.
+Fault or a statusword that names no state, a non-finite value in the feedback, send errors for N
+cycles in a row, and a stale or missing pose (hold first, then fault). Each verdict carries a
+reason an operator can act on.
 Limits are configuration (supervision, canopen sections), never constants: tests on stalling VMs
 need them loose, a PREEMPT_RT robot PC can have them tight.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numpy as np
 from pydantic import Field, model_validator
 
 from youbot_hil.hardware.interface import Feedback
@@ -110,6 +113,10 @@ class Supervisor:
             v.fault = v.fault or (
                 f"send errors for {fb.tx_error_cycles} cycles in a row: transmit queue full (ENOBUFS)"
             )
+        for what, values in (("pose chi", fb.chi), ("joint-space velocity", fb.omega), ("joint positions q", fb.q)):
+            if not np.isfinite(values).all():
+                bad = [i for i, x in enumerate(values.tolist()) if not math.isfinite(x)]
+                v.fault = v.fault or f"non-finite feedback: {what}[{bad[0]}] = {values[bad[0]]}"
         if fb.pose_fresh:
             self.pose_stale_since = None
         else:

@@ -16,6 +16,12 @@ WHEEL_RADIUS = 0.0475  #: m
 LENGTH_FRONT_TO_REAR = 0.47  #: m, youbot_driver lengthBetweenFrontAndRearWheels
 LENGTH_LEFT_TO_RIGHT = 0.30  #: m, youbot_driver lengthBetweenFrontWheels
 ARM_SPEED_LIMIT = math.pi / 2.0  #: rad/s per arm joint
+WHEEL_SPEED_LIMIT = 20.0  #: rad/s at a wheel (about 0.95 m/s rolling), the drives' velocity limit
+#: arm joint position limits around the candle pose (rad): youbot_driver's joint limits, the drives'
+#: software position limits (a drive raises EMCY 0x8612 past them), not a kinematic model
+_D = math.pi / 180.0
+ARM_JOINT_LOWER = (-169.0 * _D, -65.0 * _D, -151.0 * _D, -102.5 * _D, -167.5 * _D)
+ARM_JOINT_UPPER = (169.0 * _D, 90.0 * _D, 146.0 * _D, 102.5 * _D, 167.5 * _D)
 ARM_MOUNT = (0.143, 0.0, 0.046)  #: m, arm base in the base frame (youbot_description)
 
 ARM_NAMES = ("arm_1", "arm_2", "arm_3", "arm_4", "arm_5")

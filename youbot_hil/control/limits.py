@@ -1,0 +1,204 @@
+"""The robot's limits in actuator space, and the secondary task that keeps the robot inside them.
+
+The SMC law's omega (8: vx, vy, wz, 5 arm joint rates) is not what the drives see: the four wheels
+get T_w (vx, vy, wz) through the mecanum base's fixed wheel geometry (youbot_hil.protocol, the
+pure conversion every hardware interface applies; not the arm's kinematics, which the controller
+never has). So the limits are checked on all 9 drive velocities d = T omega:
+
+- speed: omega is scaled as a whole by the worst ratio over the 8 task-space limits (omega_max)
+  and the 9 drive limits, so omega's direction, and J omega's, is kept;
+- acceleration: the change d(k) - d(k-1) is scaled as a whole so that no drive changes by more
+  than a_max Ts in a period; the direction of the change is kept, and since the result lies
+  between two commands within the speed limits, it is within them too.
+
+The secondary task (``secondary``) is the z of omega = J^+ nu + (I - J^+ J) z (eq. 29 with a
+null-space term): the base heading held at its value when tracking began, and the arm joints
+pushed out of a band near their position limits. The limits are the drives' software position
+limits (configuration), and a joint at (within ``drop_margin`` plus its stopping distance of) a
+limit that the command moves further in is dropped from J_hat^+ (its column zeroed), so the
+primary task is solved without it and the joint only follows z, away from the limit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from youbot_hil.control.estimator import N_JOINT, Array
+from youbot_hil.protocol.joint_space import JointSpace
+from youbot_hil.protocol.youbot import (
+    ARM_JOINT_LOWER,
+    ARM_JOINT_UPPER,
+    ARM_SPEED_LIMIT,
+    N_DRIVES,
+    WHEEL_SPEED_LIMIT,
+)
+
+Vec5 = tuple[float, float, float, float, float]
+Vec9 = tuple[float, float, float, float, float, float, float, float, float]
+N_ARM = 5
+ARM0 = 3  #: index of arm joint 1 in omega
+
+
+class NullSpaceParams(BaseModel):
+    """The secondary task z projected into the null space of J_hat (omega += (I - J^+ J) z)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    enabled: bool = Field(True, description="add the null-space term; off: omega = J^+ nu as in eq. 29")
+    heading_gain: float = Field(
+        1.0, ge=0.0, description="1/s: z_wz = -k (phi - phi_0), phi_0 the heading when tracking began"
+    )
+    heading_rate_max: float = Field(0.2, gt=0.0, description="rad/s: the heading term's bound")
+    joint_band: float = Field(
+        0.35, gt=0.0, description="rad (20 deg): the joint-limit term acts this close to a position limit"
+    )
+    joint_rate: float = Field(
+        0.5, ge=0.0, description="rad/s the joint-limit term asks at the limit (linear from 0 at the band's edge)"
+    )
+
+
+class ActuatorParams(BaseModel):
+    """The drives' limits ([controller.actuators]): speeds, accelerations, arm position limits."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    speed_max: Vec9 = Field(
+        (WHEEL_SPEED_LIMIT,) * 4 + (ARM_SPEED_LIMIT,) * 5,
+        description="rad/s per drive, wheels FL, FR, RL, RR then arm 1-5 (the drives clip there)",
+    )
+    accel_max: Vec9 = Field(
+        (60.0,) * 4 + (12.0,) * 5,
+        description="rad/s^2 per drive: the change of each drive's command per period is at most this x Ts",
+    )
+    joint_min: Vec5 = Field(ARM_JOINT_LOWER, description="rad, arm joints' lower position limits (candle = 0)")
+    joint_max: Vec5 = Field(ARM_JOINT_UPPER, description="rad, arm joints' upper position limits")
+    drop_margin: float = Field(
+        0.05,
+        ge=0.0,
+        description="rad: a joint this close to a limit (plus its stopping distance) and commanded further "
+        "in is dropped from J_hat^+",
+    )
+    null_space: NullSpaceParams = NullSpaceParams()
+
+    @model_validator(mode="after")
+    def _check(self) -> ActuatorParams:
+        if any(v <= 0.0 for v in (*self.speed_max, *self.accel_max)):
+            raise ValueError("speed_max and accel_max must be positive")
+        if any(lo >= hi for lo, hi in zip(self.joint_min, self.joint_max, strict=True)):
+            raise ValueError("joint_min must be below joint_max for every joint")
+        return self
+
+
+def wrap(angle: float) -> float:
+    """An angle in [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class ActuatorLimiter:
+    """Speed scaling over the 8 omega and 9 drive limits, then the acceleration limit; buffers once.
+
+    Without drive limits (speed_max, accel_max None) only omega_max applies, as before drive limits.
+    """
+
+    def __init__(self, omega_max: Array, speed_max: Array | None, accel_max: Array | None, ts: float) -> None:
+        self.T = JointSpace().to_drives.copy()  #: 9x8, d = T omega (fixed wheel geometry, identity for the arm)
+        inv_omega = 1.0 / np.asarray(omega_max, dtype=float)
+        if inv_omega.shape != (N_JOINT,) or not np.all(np.isfinite(inv_omega)) or np.any(inv_omega <= 0.0):
+            raise ValueError("omega_max must be 8 positive limits")
+        inv_drive = np.zeros(N_DRIVES) if speed_max is None else 1.0 / np.asarray(speed_max, dtype=float)
+        self._M = np.vstack([np.eye(N_JOINT), self.T])  # the 17 limited quantities, linear in omega
+        self._inv_limit = np.concatenate([inv_omega, inv_drive])
+        # 1 / (a_max Ts) per drive: the largest change of a drive's command in one period is a_max Ts
+        self._inv_step = np.zeros(N_DRIVES) if accel_max is None else 1.0 / (np.asarray(accel_max, dtype=float) * ts)
+        self.prev = np.zeros(N_JOINT)  #: the last command (omega), from which the next one may change
+        self.scale = 1.0  #: factor the speed limits applied (1.0: none)
+        self.accel_scale = 1.0  #: factor the acceleration limits applied to the change (1.0: none)
+        self._r = np.empty(N_JOINT + N_DRIVES)
+        self._delta = np.empty(N_JOINT)
+        self._dd = np.empty(N_DRIVES)
+
+    @classmethod
+    def of(cls, params: ActuatorParams, omega_max: Array, ts: float) -> ActuatorLimiter:
+        """The limiter of a configuration."""
+        return cls(omega_max, np.asarray(params.speed_max), np.asarray(params.accel_max), ts)
+
+    def drives(self, omega: Array) -> Array:
+        """The 9 drive velocities omega asks for (a new array)."""
+        out: Array = self.T @ omega
+        return out
+
+    def apply(self, omega: Array) -> Array:
+        """Limit omega in place (speed, then acceleration from ``prev``); prev becomes the result."""
+        r = np.matmul(self._M, omega, out=self._r)
+        np.abs(r, out=r)
+        r *= self._inv_limit
+        worst = float(r.max())
+        self.scale = 1.0
+        if worst > 1.0:
+            self.scale = 1.0 / worst
+            omega *= self.scale
+        delta = np.subtract(omega, self.prev, out=self._delta)
+        dd = np.matmul(self.T, delta, out=self._dd)
+        np.abs(dd, out=dd)
+        dd *= self._inv_step
+        ratio = float(dd.max())
+        self.accel_scale = 1.0
+        if ratio > 1.0:
+            self.accel_scale = 1.0 / ratio
+            delta *= self.accel_scale
+            np.add(self.prev, delta, out=omega)
+        self.prev[...] = omega
+        return omega
+
+
+class JointLimits:
+    """The secondary task z and the dropped columns, from the arm joint positions and the heading."""
+
+    def __init__(self, params: ActuatorParams) -> None:
+        self.params = params
+        self.lo = np.asarray(params.joint_min, dtype=float)
+        self.hi = np.asarray(params.joint_max, dtype=float)
+        self._half_inv_a = 0.5 / np.asarray(params.accel_max[4:], dtype=float)
+        self.z = np.zeros(N_JOINT)
+        self.heading_ref: float | None = None  #: phi_0, set at the first tracking step
+
+    def secondary(self, q: Array) -> Array:
+        """z (8) at joint positions q (x, y, phi, 5 arm joints); returns an internal buffer."""
+        ns = self.params.null_space
+        z = self.z
+        z[...] = 0.0
+        if not ns.enabled:
+            return z
+        if self.heading_ref is None:
+            self.heading_ref = float(q[2])
+        dphi = wrap(float(q[2]) - self.heading_ref)
+        z[2] = max(-ns.heading_rate_max, min(ns.heading_rate_max, -ns.heading_gain * dphi))
+        band, rate = ns.joint_band, ns.joint_rate
+        for i in range(N_ARM):
+            qi = float(q[ARM0 + i])
+            into_hi = qi - (float(self.hi[i]) - band)
+            into_lo = (float(self.lo[i]) + band) - qi
+            if into_hi > 0.0:
+                z[ARM0 + i] = -rate * min(1.0, into_hi / band)
+            elif into_lo > 0.0:
+                z[ARM0 + i] = rate * min(1.0, into_lo / band)
+        return z
+
+    def blocked(self, q: Array, omega: Array, rate_now: Array) -> list[int]:
+        """omega indices of arm joints at a limit (margin + stopping distance) that omega moves further in."""
+        out = []
+        m = self.params.drop_margin
+        for i in range(N_ARM):
+            k = ARM0 + i
+            w = float(omega[k])
+            if w == 0.0:
+                continue
+            v = float(rate_now[k])
+            reach = m + v * v * float(self._half_inv_a[i])  # margin + v^2 / (2 a_max)
+            qi = float(q[k])
+            if (w > 0.0 and qi >= float(self.hi[i]) - reach) or (w < 0.0 and qi <= float(self.lo[i]) + reach):
+                out.append(k)
+        return out
