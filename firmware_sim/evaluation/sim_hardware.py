@@ -6,7 +6,9 @@ RPDO received before SYNC k is applied at SYNC k), the encoders are sampled and 
 increments, the pose sensor's sample gets its noise and its 10 um resolution; drives reach
 Operation Enabled one cycle after they are asked to, and a quick stop takes effect at once.
 Heartbeats are always fresh and no frame is ever lost: the bus itself is what the emulator
-process adds. Used by the offline runner, so its figures are the daemon's cycle against the model.
+process adds. An arm joint driven into its position limit faults its drive with EMCY 0x8612, as
+the emulator's drive node does (nodes/drive.py). Used by the offline runner, so its figures are
+the daemon's cycle against the model.
 """
 
 from __future__ import annotations
@@ -16,11 +18,11 @@ import numpy as np
 from firmware_sim.world.kinematics import Array, YoubotKinematics
 from firmware_sim.world.plant import Plant
 from youbot_hil.evaluation.offline import SimClock
-from youbot_hil.hardware.interface import BringUp, DriveCommand, Feedback
-from youbot_hil.protocol.canopen import NmtState
+from youbot_hil.hardware.interface import BringUp, DriveCommand, Emergency, Feedback
+from youbot_hil.protocol.canopen import EmcyCode, NmtState
 from youbot_hil.protocol.cia402 import STATE_BITS, State
 from youbot_hil.protocol.joint_space import JointSpace
-from youbot_hil.protocol.youbot import DRIVE_TICKS_PER_RAD, N_DRIVES, NODE_ORDER
+from youbot_hil.protocol.youbot import ARM_NODE_IDS, DRIVE_TICKS_PER_RAD, N_DRIVES, NODE_ORDER
 
 
 class SimulatedYoubot:
@@ -55,6 +57,7 @@ class SimulatedYoubot:
         self._J_true = np.zeros((3, 8))
         self._J_nominal = np.zeros((3, 8))
         self.reads = 0
+        self.limit_faults: list[int] = []  #: node IDs whose drive faulted at a position limit (EMCY 0x8612)
 
     # ------------------------------------------------------------------ evaluation only
 
@@ -90,13 +93,20 @@ class SimulatedYoubot:
         now = self.clock.monotonic()
         steps = max(0, round((now - self._t) / (self.period / self.substeps)))
         dt = self.period / self.substeps
+        fb = self.feedback
+        fb.emergencies = []
         for _ in range(steps):
             self.plant.step(dt)
+            if self._enabled and self.plant.at_limit.any():
+                for i in np.flatnonzero(self.plant.at_limit).tolist():
+                    nid = ARM_NODE_IDS[i]
+                    if nid not in self.limit_faults:
+                        self.limit_faults.append(nid)
+                        fb.emergencies.append(Emergency(nid, EmcyCode.POSITION_LIMIT, 0x81, now))
         self._t = now
         self.plant.target[...] = self._pending if self._enabled else 0.0
         self._enabled = self._enable_asked
         angles = self._encoders()
-        fb = self.feedback
         np.subtract(angles, self._angles, out=self.js.drive_velocity)
         self._angles = angles
         self.js.omega_from_deltas(self.js.drive_velocity, self.period)
@@ -110,7 +120,9 @@ class SimulatedYoubot:
         fb.q[3:] = angles[4:]
         state = State.OPERATION_ENABLED if self._enabled else State.SWITCHED_ON
         fb.drive_state[:] = [state] * N_DRIVES
-        fb.statusword[:] = [STATE_BITS[state]] * N_DRIVES
+        for nid in self.limit_faults:
+            fb.drive_state[4 + ARM_NODE_IDS.index(nid)] = State.FAULT
+        fb.statusword[:] = [STATE_BITS[s] for s in fb.drive_state if s is not None]
         fb.enabled, fb.stopped = self._enabled, not self._enabled
         fb.received[:] = [True] * len(NODE_ORDER)
         fb.heartbeat_t[:] = [now] * len(NODE_ORDER)

@@ -21,6 +21,7 @@ from youbot_hil.control.broyden import Broyden, BroydenParams
 from youbot_hil.control.estimator import M_TASK, N_JOINT, Array, JacobianEstimator
 from youbot_hil.control.gains import FREN, FixedGains, FixedGainsParams, FRENParams, GainSchedule
 from youbot_hil.control.limits import ActuatorParams
+from youbot_hil.control.linalg import NotPositiveDefiniteError
 from youbot_hil.control.oracle import Oracle
 from youbot_hil.control.probing import ProbeParams, Prober
 from youbot_hil.control.smc import SlidingModeLaw, SMCParams
@@ -156,7 +157,10 @@ class TaskSpaceController:
         self._have_prev = True
         if self.phase is Phase.TRACKING:
             if have_y:
-                self.estimator.update(omega_measured, self.y)
+                try:
+                    self.estimator.update(omega_measured, self.y)
+                except NotPositiveDefiniteError as err:  # S = H P H^T + R lost its definiteness: P broken
+                    return self._refuse(f"estimator update: S not positive definite ({err}): P not finite")
             e = np.subtract(chi, chi_d, out=self.e)  # e(k) = chi(k) - chi_d(k) (eq. 26)
             G = self.gains.update(e)  # eq. 31
             J = self.estimator.J

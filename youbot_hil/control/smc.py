@@ -14,7 +14,8 @@ turn small errors into large joint rates.
 With the drives' limits (limits.py) the law adds a secondary task in the null space of J_hat,
 omega = J^+ nu + (I - J^+ J) z = z + J^+ (nu - J z) (eq. 29 extended; not in the paper): heading
 hold and joint-limit avoidance, from the joint positions q; an arm joint at a position limit that
-omega moves further in is dropped from J^+ (its column zeroed), and omega is solved again. Then
+omega moves further in is dropped from J^+ (its column zeroed: Jw), and omega is solved again as
+z + Jw^+ (nu - J z), so the other joints also take up what z makes the dropped one do. Then
 omega is scaled as a whole against the 8 task-space and 9 drive speed limits (its direction never
 changes) and its change against the drives' acceleration limits. A non-finite omega is never
 returned: the law returns zero and says so (``finite``).
@@ -125,10 +126,10 @@ class SlidingModeLaw:
         self.dropped[...] = False
         joints = self.joints
         if joints is None or q is None:
-            self._solve(J, None)
+            self._solve(J, J, None)
         else:
             z = joints.secondary(q)
-            self._solve(J, z)
+            self._solve(J, J, z)
             Jw = self._Jw
             for _ in range(N_ARM):  # drop the joints omega drives into a limit, solve again
                 new = [k for k in joints.blocked(q, omega, self.limiter.prev) if not self.dropped[k]]
@@ -138,16 +139,20 @@ class SlidingModeLaw:
                     Jw[...] = J
                 self.dropped[new] = True
                 Jw[:, new] = 0.0
-                self._solve(Jw, z)
-        self.finite = bool(np.isfinite(omega).all())
+                self._solve(Jw, J, z)
+        self.finite = bool(np.isfinite(omega).all()) and (q is None or bool(np.isfinite(q).all()))
         if not self.finite:
             omega[...] = 0.0
             return omega
         return self.limiter.apply(omega)
 
-    def _solve(self, J: Array, z: Array | None) -> None:
-        """self.omega = J^+ nu (eq. 29), or z + J^+ (nu - J z) = J^+ nu + (I - J^+ J) z with z."""
-        A = np.matmul(J, J.T, out=self._A)
+    def _solve(self, Jw: Array, J: Array, z: Array | None) -> None:
+        """self.omega = J^+ nu (eq. 29), or with z: z + Jw^+ (nu - J z) = Jw^+ nu + (I - Jw^+ J) z.
+
+        Jw is J_hat with the dropped joints' columns zeroed: they are not used for the task, but
+        what z makes them do is (J z), so the other joints take it up and J omega = nu still.
+        """
+        A = np.matmul(Jw, Jw.T, out=self._A)
         sigma2_min = sym3_eigvals(A)[0]  # smallest squared singular value of J_hat
         d2 = self._d2_min
         if sigma2_min < self._thr2:
@@ -159,6 +164,6 @@ class SlidingModeLaw:
         else:
             np.matmul(J, z, out=r)
             np.subtract(self.nu, r, out=r)
-        np.matmul(J.T, spd3_inverse(A, self._Ainv, shift=d2) @ r, out=self.omega)  # eq. 29, damped J^+
+        np.matmul(Jw.T, spd3_inverse(A, self._Ainv, shift=d2) @ r, out=self.omega)  # eq. 29, damped J^+
         if z is not None:
             self.omega += z

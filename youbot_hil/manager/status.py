@@ -34,6 +34,7 @@ class Counters:
     faults: int = 0
     bringups: int = 0
     status_queries: int = 0
+    telemetry_not_finite: int = 0  #: telemetry samples not published: they held a non-finite value
 
 
 class LoopView(Protocol):
@@ -69,8 +70,8 @@ def publish_telemetry(loop: LoopView, now: float) -> None:
     stamp = loop.clock.wall()
     ctrl, tr, fb, stats = loop.controller, loop.tracker, loop.hw.feedback, loop.stats
     if k % tel.state_decimation == 0:
-        loop.out.state(
-            state_json(
+        try:  # a non-finite value never goes on the wire; the supervisor faults on it with the reason
+            state = state_json(
                 {
                     "k": k,
                     "t": now,
@@ -93,12 +94,15 @@ def publish_telemetry(loop: LoopView, now: float) -> None:
                     "late_cause": stats.late_cause,
                 }
             )
-        )
+        except ValueError:
+            loop.counters.telemetry_not_finite += 1
+        else:
+            loop.out.state(state)
         stats.late_cause = None  # said once
     if k % tel.estimator_decimation == 0:
         est = ctrl.estimator
-        loop.out.estimator(
-            estimator_json(
+        try:
+            doc = estimator_json(
                 {
                     "k": k,
                     "t": now,
@@ -113,7 +117,10 @@ def publish_telemetry(loop: LoopView, now: float) -> None:
                     "rejected": est.rejected,
                 }
             )
-        )
+        except ValueError:
+            loop.counters.telemetry_not_finite += 1
+        else:
+            loop.out.estimator(doc)
     if k % tel.timing_decimation == 0:
         s = stats.summary()
         inbound = loop.inputs.inbound
