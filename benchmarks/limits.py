@@ -2,9 +2,10 @@
 
 Offline (the daemon's loop against the model, youbot_hil.evaluation.offline with the emulator's
 simulated youBot, whose drives fault with EMCY 0x8612 at an arm position limit as the bus
-emulator's do). Two variants of the same controller (STKF + FREN, paper mode): ``null_space`` (the
-default) and ``no_null_space`` (the secondary task off: omega = J^+ nu, still limited in speed and
-acceleration over the 9 drives).
+emulator's do). Three variants of the same controller (STKF + FREN, paper mode), all limited in
+speed and acceleration over the 9 drives: ``null_space`` (the default), ``no_null_space`` (the
+secondary task off: omega = J^+ nu, joints at a limit still dropped from J^+) and ``none`` (no
+secondary task, no dropped joints: the law as it was, with the drive limits).
 
 - ``laps_10``: the paper's circle for 10 laps (200 s). Per variant: the base heading's largest
   deviation from its start (deg), the closest any arm joint came to a position limit (deg), the
@@ -33,7 +34,7 @@ from youbot_hil.control.trajectory import Circle
 from youbot_hil.evaluation import offline
 from youbot_hil.evaluation.analysis import last_lap, tracking_metrics
 
-VARIANTS = ("null_space", "no_null_space")
+VARIANTS = ("null_space", "no_null_space", "none")
 DRIFT_GOAL_DEG = 5.0
 
 
@@ -41,7 +42,8 @@ def params(variant: str) -> ControllerParams:
     """The controller of a variant."""
     p = ControllerParams()
     ns = p.actuators.null_space.model_copy(update={"enabled": variant == "null_space"})
-    return p.model_copy(update={"actuators": p.actuators.model_copy(update={"null_space": ns})})
+    act = p.actuators.model_copy(update={"null_space": ns, "drop_at_limit": variant != "none"})
+    return p.model_copy(update={"actuators": act})
 
 
 @dataclass

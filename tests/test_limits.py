@@ -218,3 +218,19 @@ def test_a_nan_in_the_estimate_faults_with_the_reason_and_quick_stops(where: str
     assert len(faults) == 1 and faults[0].startswith("controller: "), faults
     assert "not finite" in faults[0]
     _fault_stop_at_once(hw)
+
+
+def test_a_joint_still_moving_into_its_limit_is_dropped_and_stopped_at_its_full_deceleration() -> None:
+    """Turned round with the others' change scaled as a whole, it would keep going in for longer."""
+    act = ActuatorParams()
+    law = SlidingModeLaw(SMCParams(), OMEGA_MAX, act)
+    J = _J(7)
+    q = np.zeros(8)
+    q[4] = act.joint_min[1] + 0.08  # arm joint 2, inside margin + v^2 / (2 a) = 0.05 + 1 / 24
+    law.limiter.prev[...] = [0.5, -0.5, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0]  # moving down at 1 rad/s
+    w = law.step(np.array([-0.05, 0.05, 0.02]), np.ones(3), J, np.zeros(3), q).copy()
+    assert law.dropped[4]
+    assert w[4] - (-1.0) == pytest.approx(12.0 * TS)  # the full deceleration of its drive
+    assert law.limiter.accel_scale < 0.5  # while the rest of the change was scaled down
+    change = T @ (w - np.array([0.5, -0.5, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0]))
+    assert np.all(np.abs(change) <= np.asarray(act.accel_max) * TS * (1 + 1e-9))

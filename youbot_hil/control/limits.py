@@ -9,7 +9,10 @@ never has). So the limits are checked on all 9 drive velocities d = T omega:
   and the 9 drive limits, so omega's direction, and J omega's, is kept;
 - acceleration: the change d(k) - d(k-1) is scaled as a whole so that no drive changes by more
   than a_max Ts in a period; the direction of the change is kept, and since the result lies
-  between two commands within the speed limits, it is within them too.
+  between two commands within the speed limits, it is within them too. A joint dropped at a
+  position limit (below) is out of the task: its change is limited on its own, at its drive's
+  full acceleration, so it stops within the distance the drop assumed (scaled with the others,
+  a busy base would slow its stop).
 
 The secondary task (``secondary``) is the z of omega = J^+ nu + (I - J^+ J) z (eq. 29 with a
 null-space term): the base heading held at its value when tracking began, and the arm joints
@@ -75,6 +78,7 @@ class ActuatorParams(BaseModel):
     )
     joint_min: Vec5 = Field(ARM_JOINT_LOWER, description="rad, arm joints' lower position limits (candle = 0)")
     joint_max: Vec5 = Field(ARM_JOINT_UPPER, description="rad, arm joints' upper position limits")
+    drop_at_limit: bool = Field(True, description="drop a joint at a limit, commanded further in, from J_hat^+")
     drop_margin: float = Field(
         0.05,
         ge=0.0,
@@ -130,8 +134,13 @@ class ActuatorLimiter:
         out: Array = self.T @ omega
         return out
 
-    def apply(self, omega: Array) -> Array:
-        """Limit omega in place (speed, then acceleration from ``prev``); prev becomes the result."""
+    def apply(self, omega: Array, dropped: Array | None = None) -> Array:
+        """Limit omega in place (speed, then acceleration from ``prev``); prev becomes the result.
+
+        ``dropped`` (8 booleans): arm joints out of the task (at a position limit). Their change is
+        limited on its own, at their drive's full acceleration, so that they stop within the
+        distance the drop assumed; the change of the others is scaled as a whole.
+        """
         r = np.matmul(self._M, omega, out=self._r)
         np.abs(r, out=r)
         r *= self._inv_limit
@@ -144,11 +153,20 @@ class ActuatorLimiter:
         dd = np.matmul(self.T, delta, out=self._dd)
         np.abs(dd, out=dd)
         dd *= self._inv_step
+        own: list[tuple[int, float]] = []
+        if dropped is not None and dropped.any():
+            for k in np.flatnonzero(dropped).tolist():  # arm joint k of omega is drive k + 1
+                step = 1.0 / float(self._inv_step[k + 1]) if self._inv_step[k + 1] > 0.0 else math.inf
+                own.append((k, max(-step, min(step, float(delta[k])))))
+                dd[k + 1] = 0.0
         ratio = float(dd.max())
         self.accel_scale = 1.0
-        if ratio > 1.0:
-            self.accel_scale = 1.0 / ratio
-            delta *= self.accel_scale
+        if ratio > 1.0 or own:
+            if ratio > 1.0:
+                self.accel_scale = 1.0 / ratio
+                delta *= self.accel_scale
+            for k, d in own:
+                delta[k] = d
             np.add(self.prev, delta, out=omega)
         self.prev[...] = omega
         return omega
@@ -188,17 +206,23 @@ class JointLimits:
         return z
 
     def blocked(self, q: Array, omega: Array, rate_now: Array) -> list[int]:
-        """omega indices of arm joints at a limit (margin + stopping distance) that omega moves further in."""
+        """omega indices of arm joints at a limit that omega, or the rate they still have, moves further in.
+
+        At a limit means within drop_margin plus the stopping distance v^2 / (2 a_max) at the rate
+        commanded last (rate_now): a joint still moving in must be stopped at its own full
+        deceleration even when the new omega turns it round, which a change scaled with the others'
+        would not do.
+        """
         out = []
         m = self.params.drop_margin
         for i in range(N_ARM):
             k = ARM0 + i
             w = float(omega[k])
-            if w == 0.0:
-                continue
             v = float(rate_now[k])
             reach = m + v * v * float(self._half_inv_a[i])  # margin + v^2 / (2 a_max)
             qi = float(q[k])
-            if (w > 0.0 and qi >= float(self.hi[i]) - reach) or (w < 0.0 and qi <= float(self.lo[i]) + reach):
+            if ((w > 0.0 or v > 0.0) and qi >= float(self.hi[i]) - reach) or (
+                (w < 0.0 or v < 0.0) and qi <= float(self.lo[i]) + reach
+            ):
                 out.append(k)
         return out

@@ -131,7 +131,7 @@ class SlidingModeLaw:
             z = joints.secondary(q)
             self._solve(J, J, z)
             Jw = self._Jw
-            for _ in range(N_ARM):  # drop the joints omega drives into a limit, solve again
+            for _ in range(N_ARM if joints.params.drop_at_limit else 0):  # drop joints driven into a limit
                 new = [k for k in joints.blocked(q, omega, self.limiter.prev) if not self.dropped[k]]
                 if not new:
                     break
@@ -144,7 +144,7 @@ class SlidingModeLaw:
         if not self.finite:
             omega[...] = 0.0
             return omega
-        return self.limiter.apply(omega)
+        return self.limiter.apply(omega, self.dropped)
 
     def _solve(self, Jw: Array, J: Array, z: Array | None) -> None:
         """self.omega = J^+ nu (eq. 29), or with z: z + Jw^+ (nu - J z) = Jw^+ nu + (I - Jw^+ J) z.
