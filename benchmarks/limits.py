@@ -1,4 +1,4 @@
-"""The robot's limits over long runs: 10 laps, and demos in a row, with and without the null-space task.
+"""The robot's limits over long runs: 10 laps, and approaches in a row, with and without the null-space task.
 
 Offline (the daemon's loop against the model, youbot_hil.evaluation.offline with the emulator's
 simulated youBot, whose drives fault with EMCY 0x8612 at an arm position limit as the bus
@@ -11,10 +11,9 @@ secondary task, no dropped joints: the law as it was, with the drive limits).
   deviation from its start (deg), the closest any arm joint came to a position limit (deg), the
   largest wheel command (rad/s, the drives clip at 20), whether a limit was reached, the RMS of
   the last lap, faults. Goal: no limit reached and heading drift < 5 deg.
-- ``demos``: N demos in a row as an operator runs them: each starts where the last one left the
-  robot (arm joints and base pose), with a circle of its own (centre, radius, height from the
-  seed) reached by the approach; the seed also sets the 0.1 mm pose noise. Goal: N in a row
-  without a limit fault.
+- ``approaches``: N approaches in a row, each from an arm pose of its own (uniform within 85 % of
+  every joint's range) to a circle of its own (centre, radius, height from the seed), then half
+  a lap; the seed also sets the 0.1 mm pose noise. Goal: N in a row without a limit fault.
 """
 
 from __future__ import annotations
@@ -33,6 +32,7 @@ from youbot_hil.control.controller import ControllerParams
 from youbot_hil.control.trajectory import Circle
 from youbot_hil.evaluation import offline
 from youbot_hil.evaluation.analysis import last_lap, tracking_metrics
+from youbot_hil.protocol.youbot import ARM_JOINT_LOWER, ARM_JOINT_UPPER
 
 VARIANTS = ("null_space", "no_null_space", "none")
 DRIFT_GOAL_DEG = 5.0
@@ -59,6 +59,7 @@ class LimitRun:
     faults: list[str]
     end_theta: tuple[float, float, float, float, float]
     end_base: tuple[float, float, float]
+    trace: list[tuple[float, float, float]]  #: every 0.5 s: time (s), heading from start (deg), closest limit (deg)
 
 
 def run(
@@ -78,12 +79,19 @@ def run(
     lo, hi = np.array(g.lower), np.array(g.upper)
     phi0 = float(plant.state.base[2])
     seen = {"drift": 0.0, "closest": math.inf, "wheel": 0.0}
+    trace: list[tuple[float, float, float]] = []
+    t0 = clock.monotonic()
 
     def watch(loop: Any, t: float | None) -> None:
         a = plant.state.angle[4:]
-        seen["closest"] = min(seen["closest"], float(np.min(np.minimum(a - lo, hi - a))))
-        seen["drift"] = max(seen["drift"], abs(float(plant.state.base[2]) - phi0))
+        closest = float(np.min(np.minimum(a - lo, hi - a)))
+        dphi = float(plant.state.base[2]) - phi0
+        seen["closest"] = min(seen["closest"], closest)
+        seen["drift"] = max(seen["drift"], abs(dphi))
         seen["wheel"] = max(seen["wheel"], float(np.max(np.abs(hw._pending[:4]))))
+        if loop.k % 100 == 0:
+            t_run = round(clock.monotonic() - t0, 2)
+            trace.append((t_run, round(math.degrees(dphi), 3), round(math.degrees(closest), 2)))
 
     res = offline.run(cfg.manager(), hw, clock, circle_setpoint(circle), circle.duration, on_cycle=watch)
     start, end = last_lap(circle.duration, circle.laps)
@@ -100,6 +108,7 @@ def run(
         faults=faults,
         end_theta=tuple(float(x) for x in st.angle[4:]),  # type: ignore[arg-type]
         end_base=(float(st.base[0]), float(st.base[1]), float(st.base[2])),
+        trace=trace,
     )
 
 
@@ -116,6 +125,7 @@ def laps_10(variant: str) -> dict[str, Any]:
         "rms_last_lap_mm": r.rms_mm,
         "faults": r.faults,
         "goal": not r.limit_reached and not r.faults and r.heading_drift_deg < DRIFT_GOAL_DEG,
+        "trace": r.trace,
     }
 
 
@@ -132,34 +142,48 @@ def demo_circle(seed: int) -> Circle:
     )
 
 
-def demos(variant: str, n: int) -> dict[str, Any]:
-    """n demos in a row, each from where the last left the robot; stops at the first fault."""
-    theta: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
-    base: tuple[float, float, float] = (0.0, 0.0, 0.0)
+def initial_pose(seed: int) -> tuple[float, float, float, float, float]:
+    """Arm joints of approach ``seed``: uniform within 85 % of each joint's range around the candle."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array(ARM_JOINT_LOWER), np.array(ARM_JOINT_UPPER)
+    a = rng.uniform(0.85 * lo, 0.85 * hi)
+    return (float(a[0]), float(a[1]), float(a[2]), float(a[3]), float(a[4]))
+
+
+def approaches(variant: str, n: int) -> dict[str, Any]:
+    """n approaches in a row: each from its own arm pose to its own circle, then half a lap (10 s)."""
     rows = []
-    in_a_row = 0
     for seed in range(n):
-        r = run(variant, demo_circle(seed), theta, base, pose_noise_m=1e-4, seed=seed)
+        c = demo_circle(seed)
+        circle = Circle(center=c.center, radius=c.radius, height=c.height, laps=0.5, duration=10.0)
+        r = run(variant, circle, initial_pose(seed), pose_noise_m=1e-4, seed=seed)
         rows.append(
             {
                 "seed": seed,
+                "initial_deg": [round(math.degrees(a), 1) for a in initial_pose(seed)],
                 "closest_limit_deg": r.closest_limit_deg,
-                "heading_end_deg": math.degrees(base[2]) + r.heading_end_deg,
+                "limit_fault": r.limit_reached,
+                "heading_drift_deg": r.heading_drift_deg,
                 "rms_last_lap_mm": r.rms_mm,
                 "faults": r.faults,
             }
         )
-        if r.faults or r.limit_reached:
-            break
-        in_a_row += 1
-        theta, base = r.end_theta, r.end_base
-    return {"variant": variant, "demos": n, "in_a_row": in_a_row, "goal": in_a_row == n, "runs": rows}
+    faulted = [row["seed"] for row in rows if row["faults"] or row["limit_fault"]]
+    in_a_row = faulted[0] if faulted else n
+    return {
+        "variant": variant,
+        "approaches": n,
+        "in_a_row": in_a_row,
+        "limit_faults": len(faulted),
+        "goal": not faulted,
+        "runs": rows,
+    }
 
 
 def run_all(quick: bool) -> dict[str, Any]:
-    """Both goals for both variants (quick: 5 demos in a row, else 20)."""
+    """Both goals for every variant (quick: 5 approaches, else 20)."""
     n = 5 if quick else 20
     return {
         "laps_10": [laps_10(v) for v in VARIANTS],
-        "demos": [demos(v, n) for v in VARIANTS],
+        "approaches": [approaches(v, n) for v in VARIANTS],
     }

@@ -199,6 +199,80 @@ def _hostile(out: list[str], results: Path) -> None:
     out.append("\n" + "\n".join(f"- {goal}: **{_f(ok)}**" for goal, ok in r["goals"].items()) + "\n")
 
 
+def _limits(out: list[str], results: Path, img: Path) -> None:
+    """10 laps and approaches in a row, per variant of the null-space task; the heading figure."""
+    res = _section(out, results, "limits", "The robot's limits: 10 laps and approaches in a row (offline)")
+    if not res:
+        return
+    out.append(
+        "STKF + FREN, paper mode, every variant limited in speed and acceleration over the 9 drives. "
+        "`null_space`: the default (heading hold and joint-limit band in the null space of J_hat, joints at a "
+        "limit dropped from J_hat^+); `no_null_space`: no secondary task (joints at a limit still dropped); "
+        "`none`: neither. A limit fault is the drive's EMCY 0x8612. Goal: no limit reached and heading drift "
+        "< 5 deg over 10 laps; every approach in a row without a limit fault.\n\n"
+    )
+    out.append(
+        _table(
+            res["laps_10"],
+            [
+                ("variant", "10 laps"),
+                ("heading_drift_deg", "heading drift (deg)"),
+                ("heading_end_deg", "heading at end (deg)"),
+                ("closest_limit_deg", "closest to a limit (deg)"),
+                ("limit_reached", "limit reached"),
+                ("wheel_max_rad_s", "max wheel cmd (rad/s)"),
+                ("rms_last_lap_mm", "RMS last lap (mm)"),
+                ("goal", "goal"),
+            ],
+        )
+    )
+    out.append("\n")
+    rows = []
+    for a in res["approaches"]:
+        rms = sorted(r["rms_last_lap_mm"] for r in a["runs"] if r["rms_last_lap_mm"] == r["rms_last_lap_mm"])
+        rows.append(
+            {
+                **a,
+                "closest": min(r["closest_limit_deg"] for r in a["runs"]),
+                "rms_median": rms[len(rms) // 2] if rms else None,
+                "over_20mm": sum(1 for r in rms if r > 20.0),
+            }
+        )
+    out.append(
+        _table(
+            rows,
+            [
+                ("variant", "approaches"),
+                ("approaches", "runs"),
+                ("in_a_row", "in a row without a limit fault"),
+                ("limit_faults", "limit faults"),
+                ("closest", "closest to a limit (deg)"),
+                ("rms_median", "median RMS (mm)"),
+                ("over_20mm", "runs with RMS > 20 mm"),
+                ("goal", "goal"),
+            ],
+        )
+    )
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.2))
+    for r in res["laps_10"]:
+        tr = r["trace"]
+        ax1.plot([p[0] for p in tr], [p[1] for p in tr], label=r["variant"])
+        ax2.plot([p[0] for p in tr], [p[2] for p in tr], label=r["variant"])
+    ax1.axhspan(-5.0, 5.0, color="0.9")
+    ax1.set_xlabel("t (s)")
+    ax1.set_ylabel("base heading from start (deg)")
+    ax1.set_title("10 laps: heading (goal: within the grey band)")
+    ax2.set_xlabel("t (s)")
+    ax2.set_ylabel("deg")
+    ax2.set_title("closest arm joint to a position limit")
+    ax1.legend(fontsize=8)
+    fig.tight_layout()
+    img.mkdir(parents=True, exist_ok=True)
+    fig.savefig(img / "limits.png", dpi=90)
+    plt.close(fig)
+    out.append("\n![limits](img/limits.png)\n")
+
+
 def generate(results: Path, docs: Path) -> Path:
     """Write docs/results.md (and its figures in docs/img/)."""
     out = [
@@ -255,6 +329,8 @@ def generate(results: Path, docs: Path) -> Path:
                 3,
             )
         )
+
+    _limits(out, results, img)
 
     res = _section(out, results, "loop", "Loop timing against the platform floor")
     if res:

@@ -24,7 +24,7 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from benchmarks import accuracy, alloc, report, scale
+from benchmarks import accuracy, alloc, limits, report, scale
 from youbot_hil.bench import hostile, loop, step, zenoh_latency
 from youbot_hil.bench import record as record_bench
 
@@ -102,6 +102,7 @@ def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
         ("alloc", lambda: alloc.run(cycles=2000 if quick else 6000)),
         ("accuracy_offline", lambda: {"rows": accuracy.offline(quick)}),
         ("accuracy_bus", lambda: {"rows": accuracy.over_the_bus(quick)}),
+        ("limits", lambda: limits.run_all(quick)),
         ("loop", lambda: _loop_matrix(quick)),
         ("zenoh", lambda: zenoh_latency.run(n=60 if quick else 300, interval_s=0.05)),
         ("record", lambda: record_bench.run(seconds=14.0 if quick else 60.0)),
