@@ -107,11 +107,14 @@ def test_the_null_space_task_leaves_the_task_velocity_unchanged_and_moves_the_jo
     w = ns.step(e, np.ones(3), J, np.zeros(3), q).copy()
     assert not ns.dropped.any()
     z = ns.joints.z if ns.joints else None
-    assert z is not None and z[4] < 0.0 and z[2] < 0.0
-    assert np.linalg.norm(J @ (w - w0)) < 1e-6 * np.linalg.norm(z)  # in the null space of J_hat
+    assert z is not None and z[4] < 0.0
+    assert np.linalg.norm(J @ (w - w0)) < 1e-6 * np.linalg.norm(w - w0)  # in the null space of J_hat
+    assert np.linalg.norm(w - w0) > 0.05
     assert np.allclose(J @ w, ns.nu, atol=1e-6)
     assert w[4] < w0[4]  # joint 2 moves down, away from its upper limit
-    assert w[2] < w0[2]  # the base turns back towards phi_0
+    # the base turns back towards phi_0 at the heading hold's rate, -k (phi - phi_0) = -0.1 rad/s
+    # (about: N_22 / (N_22 + heading_damping) of the way from the task's own wz)
+    assert w[2] < w0[2] and abs(w[2] - (-0.1)) < 0.1 * abs(w0[2] - (-0.1))
 
 
 def test_a_joint_at_its_limit_moving_further_in_is_dropped_from_the_pseudo_inverse() -> None:

@@ -55,6 +55,12 @@ class NullSpaceParams(BaseModel):
         1.0, ge=0.0, description="1/s: z_wz = -k (phi - phi_0), phi_0 the heading when tracking began"
     )
     heading_rate_max: float = Field(0.2, gt=0.0, description="rad/s: the heading term's bound")
+    heading_damping: float = Field(
+        0.05,
+        gt=0.0,
+        description="added to N_22 = [(I - J^+ J)]_wz,wz in the heading task's gain: bounds it where "
+        "turning the base is barely in the null space",
+    )
     joint_band: float = Field(
         0.35, gt=0.0, description="rad (20 deg): the joint-limit term acts this close to a position limit"
     )
@@ -184,16 +190,12 @@ class JointLimits:
         self.heading_ref: float | None = None  #: phi_0, set at the first tracking step
 
     def secondary(self, q: Array) -> Array:
-        """z (8) at joint positions q (x, y, phi, 5 arm joints); returns an internal buffer."""
+        """z (8) of the joint-limit band at joint positions q (x, y, phi, 5 arm joints); an internal buffer."""
         ns = self.params.null_space
         z = self.z
         z[...] = 0.0
         if not ns.enabled:
             return z
-        if self.heading_ref is None:
-            self.heading_ref = float(q[2])
-        dphi = wrap(float(q[2]) - self.heading_ref)
-        z[2] = max(-ns.heading_rate_max, min(ns.heading_rate_max, -ns.heading_gain * dphi))
         band, rate = ns.joint_band, ns.joint_rate
         for i in range(N_ARM):
             qi = float(q[ARM0 + i])
@@ -204,6 +206,16 @@ class JointLimits:
             elif into_lo > 0.0:
                 z[ARM0 + i] = rate * min(1.0, into_lo / band)
         return z
+
+    def heading_rate(self, q: Array) -> float | None:
+        """The base turn rate the heading hold asks, -k wrap(phi - phi_0) bounded; None when off."""
+        ns = self.params.null_space
+        if not ns.enabled or ns.heading_gain == 0.0:
+            return None
+        if self.heading_ref is None:
+            self.heading_ref = float(q[2])
+        dphi = wrap(float(q[2]) - self.heading_ref)
+        return max(-ns.heading_rate_max, min(ns.heading_rate_max, -ns.heading_gain * dphi))
 
     def blocked(self, q: Array, omega: Array, rate_now: Array) -> list[int]:
         """omega indices of arm joints at a limit that omega, or the rate they still have, moves further in.

@@ -83,6 +83,8 @@ class SlidingModeLaw:
         self._Ainv = np.empty((M_TASK, M_TASK))
         self._Jw = np.empty((M_TASK, N_JOINT))
         self._r = np.empty(M_TASK)
+        self._g = np.empty(N_JOINT)
+        self._heading_damping = actuators.null_space.heading_damping if actuators is not None else 1.0
         self._first = True
 
     @property
@@ -126,10 +128,11 @@ class SlidingModeLaw:
         self.dropped[...] = False
         joints = self.joints
         if joints is None or q is None:
-            self._solve(J, J, None)
+            self._solve(J, J, None, None)
         else:
             z = joints.secondary(q)
-            self._solve(J, J, z)
+            r_wz = joints.heading_rate(q)
+            self._solve(J, J, z, r_wz)
             Jw = self._Jw
             for _ in range(N_ARM if joints.params.drop_at_limit else 0):  # drop joints driven into a limit
                 new = [k for k in joints.blocked(q, omega, self.limiter.prev) if not self.dropped[k]]
@@ -139,18 +142,21 @@ class SlidingModeLaw:
                     Jw[...] = J
                 self.dropped[new] = True
                 Jw[:, new] = 0.0
-                self._solve(Jw, J, z)
+                self._solve(Jw, J, z, r_wz)
         self.finite = bool(np.isfinite(omega).all()) and (q is None or bool(np.isfinite(q).all()))
         if not self.finite:
             omega[...] = 0.0
             return omega
         return self.limiter.apply(omega, self.dropped)
 
-    def _solve(self, Jw: Array, J: Array, z: Array | None) -> None:
+    def _solve(self, Jw: Array, J: Array, z: Array | None, r_wz: float | None) -> None:
         """self.omega = J^+ nu (eq. 29), or with z: z + Jw^+ (nu - J z) = Jw^+ nu + (I - Jw^+ J) z.
 
         Jw is J_hat with the dropped joints' columns zeroed: they are not used for the task, but
         what z makes them do is (J z), so the other joints take it up and J omega = nu still.
+        r_wz: the heading hold's turn rate, a task of lower priority (Nakamura's task priority with
+        the 1x8 task e_wz^T): omega += N e_wz (r_wz - omega_wz) / (N_22 + heading_damping), with
+        N = I - Jw^+ J, so the base turns at about r_wz and the task is still met.
         """
         A = np.matmul(Jw, Jw.T, out=self._A)
         sigma2_min = sym3_eigvals(A)[0]  # smallest squared singular value of J_hat
@@ -164,6 +170,15 @@ class SlidingModeLaw:
         else:
             np.matmul(J, z, out=r)
             np.subtract(self.nu, r, out=r)
-        np.matmul(Jw.T, spd3_inverse(A, self._Ainv, shift=d2) @ r, out=self.omega)  # eq. 29, damped J^+
+        Ainv = spd3_inverse(A, self._Ainv, shift=d2)
+        np.matmul(Jw.T, Ainv @ r, out=self.omega)  # eq. 29, damped J^+
         if z is not None:
             self.omega += z
+        if r_wz is not None:
+            g = self._g
+            np.matmul(Jw.T, Ainv @ J[:, 2], out=g)  # Jw^+ J e_wz
+            g *= -1.0
+            g[2] += 1.0  # N e_wz = e_wz - Jw^+ J e_wz
+            c = (r_wz - float(self.omega[2])) / (float(g[2]) + self._heading_damping)
+            g *= c
+            self.omega += g
