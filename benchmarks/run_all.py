@@ -25,7 +25,7 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from benchmarks import accuracy, alloc, report, scale
+from benchmarks import accuracy, alloc, limits, report, scale
 from firmware_sim.evaluation import evaluate
 from youbot_hil.bench import hostile, loop, step, zenoh_latency
 from youbot_hil.bench import record as record_bench
@@ -105,6 +105,7 @@ def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
         ("accuracy_offline", lambda: {"rows": accuracy.offline(quick)}),
         ("evaluation", lambda: evaluate.evaluate(seeds=2 if quick else 5, quick=quick)),
         ("accuracy_bus", lambda: {"rows": accuracy.over_the_bus(quick)}),
+        ("limits", lambda: limits.run_all(quick)),
         ("loop", lambda: _loop_matrix(quick)),
         ("zenoh", lambda: zenoh_latency.run(n=60 if quick else 300, interval_s=0.05)),
         ("record", lambda: record_bench.run(seconds=14.0 if quick else 60.0)),
