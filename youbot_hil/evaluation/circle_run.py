@@ -67,11 +67,15 @@ def run(spec: CircleRun, progress: Progress | None = None) -> dict[str, Any]:
     truth_load: list[float] = []
     layout: dict[str, Any] | None = None
     try:
+        # the recorder first, so that the recording holds the whole run: it has subscribed and opened the
+        # bus before the daemon starts (the bring-up's frames), and it records the daemon before activate
         topo.start_sim()
-        topo.start_daemon()
         topo.start_recorder(mcap)
+        topo.wait_recorder()
+        topo.start_daemon()
         with ToolClient(spec.robot, [topo.z_daemon], timeout_s=5.0) as tool:
             wait_until(lambda: tool.status_field("lifecycle") == "inactive", 60, "the daemon inactive")
+            topo.wait_recorder(topic=tool.keys.state)
             stream = tool.stream([tool.keys.state, tool.keys.event, tool.keys.sim_truth], None)
             tool.command("activate")
             answer = tool.setpoint(circle)

@@ -1,7 +1,9 @@
 """``youbot-hil demo``: the whole system on this machine, running the paper's circle.
 
-It starts the emulator, the daemon and the recorder as separate processes (on vcan0 when the
-kernel has it, else on the emulator's socketcand hub on loopback), activates the robot, sends
+It starts the emulator, the recorder and the daemon as separate processes (on vcan0 when the
+kernel has it, else on the emulator's socketcand hub on loopback), the recorder before the daemon,
+so that the recording holds the bring-up, the states before ``activate`` and the command itself;
+waits until the recorder has recorded the daemon, activates the robot, sends
 the paper's circle (eq. 32) with a progress bar, and prints a summary: RMS and max error over
 the second lap, cycles, overruns, jitter, bus load, transport. It leaves the recording and a
 figure like the paper's Fig. 4 in runs/<time>/, and stops every process it started, also on

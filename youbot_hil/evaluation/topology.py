@@ -26,6 +26,8 @@ from typing import Any
 #: system prefix), ``python -m`` finds the same installation
 YOUBOT_HIL = [sys.executable, "-m", "youbot_hil.cli.main"]
 FIRMWARE_SIM = [sys.executable, "-m", "firmware_sim.cli"]
+#: an endpoint's connect retries (zenoh's default waits 1 s, doubling to 4 s, which misses a bring-up)
+RETRY_FAST = "retry_period_init_ms=50;retry_period_max_ms=100;retry_period_increase_factor=1"
 
 
 def free_port() -> int:
@@ -262,7 +264,8 @@ class Topology:
                 "--robot",
                 self.robot,
                 "--connect",
-                *([self.router] if self.router else [self.z_daemon, self.z_sim]),
+                # the daemon's endpoint is retried every 50 ms: the recorder may start before the daemon
+                *([self.router] if self.router else [f"{self.z_daemon}#{RETRY_FAST}", self.z_sim]),
                 "--can",
                 self.bus,
                 "-o",
@@ -271,6 +274,28 @@ class Topology:
             ],
         )
         return self.recorder
+
+    def wait_recorder(self, timeout: float = 30.0, topic: str | None = None) -> dict[str, Any]:
+        """Wait until the recorder answers its status (it has subscribed to the robot's keys and opened
+        the bus), and, with topic, until it has recorded a message on that topic; its status.
+
+        Asked through the emulator's session, which is up before the daemon's (so the recorder can be
+        started first), or through the router.
+        """
+        from youbot_hil.tools.client import ToolClient
+
+        rec = self.recorder
+        assert rec is not None, "start_recorder first"
+        with ToolClient(self.robot, [self.router or self.z_sim], timeout_s=1.0) as tool:
+
+            def ready() -> dict[str, Any] | None:
+                if not rec.alive():
+                    raise RuntimeError(f"youbot-hil record exited:\n{rec.text()}")
+                st = tool.recorder_status()
+                return st if st is not None and (topic is None or st["by_topic"].get(topic, 0) > 0) else None
+
+            status: dict[str, Any] = wait_until(ready, timeout, f"the recorder ({topic or 'subscribed'})", step=0.05)
+            return status
 
     def stop_all(self) -> None:
         """Stop every process started here, last first (recorder after the daemon: it records the end)."""

@@ -96,6 +96,17 @@ class ToolClient:
                 return doc
         raise ToolError(f"no answer on {key} within {self.timeout_s:g} s via {', '.join(self.connect)}")
 
+    def recorder_status(self) -> dict[str, Any] | None:
+        """The recorder's RecorderStatus as a dict, or None while no recorder answers: it answers once it
+        has subscribed to the robot's keys and opened its bus."""
+        from youbot_hil.record.recorder import status_key
+
+        for reply in self.session.get(status_key(self.keys), timeout=self.timeout_s):
+            if reply.ok is not None:
+                doc: dict[str, Any] = json.loads(reply.ok.payload.to_bytes())
+                return doc
+        return None
+
     def status_field(self, field: str, robot: str | None = None) -> Any:
         """One field of the status, or None while no daemon answers (for waiting loops)."""
         try:

@@ -1,0 +1,79 @@
+"""The demo's recording holds the whole run: the recorder was first, so the file has the bring-up's
+CAN traffic, the daemon's states from before ``activate``, the ``activate`` command itself, and every
+message in it is valid against the JSON schema stored with its channel.
+
+One short demo (one lap in 8 s), read back with mcap's own reader and jsonschema.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Iterator
+from typing import Any
+
+import jsonschema
+import pytest
+from mcap.reader import make_reader
+
+from youbot_hil.evaluation.demo import demo
+from youbot_hil.protocol.keys import Keys
+from youbot_hil.record.schemas import CAN_TOPIC, INVALID_TOPIC
+
+KEYS = Keys("youbot1")
+
+
+@pytest.fixture(scope="module")
+def messages(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[tuple[str, Any, Any]]]:
+    """(topic, decoded message, the channel's validator) for every message, in log-time order."""
+    summary = demo(tmp_path_factory.mktemp("demo"), duration=8.0, laps=1.0, progress=False)
+    out: list[tuple[str, Any, Any]] = []
+    validators: dict[int, Any] = {}
+    with open(summary["recording"], "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            assert schema is not None and schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            if channel.id not in validators:
+                validators[channel.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            out.append((channel.topic, json.loads(message.data), validators[channel.id]))
+    yield out
+
+
+@pytest.mark.slow
+def test_the_demo_recording_starts_before_activate(messages: list[tuple[str, Any, Any]]) -> None:
+    topics = [t for t, _, _ in messages]
+    first_state = topics.index(KEYS.state)
+    activate = next(i for i, (t, m, _) in enumerate(messages) if t == KEYS.cmd and m["command"] == "activate")
+    # the bus was recorded from before the daemon said anything: its bring-up (NMT reset, SDOs) is in it
+    assert CAN_TOPIC in topics[:first_state]
+    nmt = next(m for t, m, _ in messages if t == CAN_TOPIC)
+    assert nmt["id"] == 0 and nmt["data"][:2] == "81", "the first frame is the daemon's NMT reset of the bus"
+    # the daemon's first recorded state is from before it could move: configuring or inactive
+    assert messages[first_state][1]["lifecycle"] in ("configuring", "inactive")
+    before = [m for t, m, _ in messages[:activate] if t == KEYS.state]
+    assert before and before[-1]["lifecycle"] == "inactive" and before[-1]["phase"] == "idle"
+    transitions = [(m.get("previous"), m.get("lifecycle")) for t, m, _ in messages if t == KEYS.event]
+    assert ("inactive", "active") in transitions
+    assert any(t == KEYS.setpoint and m["target"]["kind"] == "circle" for t, m, _ in messages[activate:])
+
+
+@pytest.mark.slow
+def test_every_message_of_the_demo_recording_is_valid_against_its_stored_schema(
+    messages: list[tuple[str, Any, Any]],
+) -> None:
+    counts: Counter[str] = Counter()
+    # 95 % of the messages are CAN frames, all written by one formatter, and a frame takes jsonschema
+    # 0.3 ms: every other message is checked, and of the frames the first of each identifier, length and
+    # flags (tests/test_recordings.py checks every frame of a shorter recording)
+    seen: set[tuple[Any, ...]] = set()
+    for topic, doc, validator in messages:
+        counts[topic] += 1
+        if topic == CAN_TOPIC:
+            shape = (doc["id"], doc["dlc"], doc["rtr"], doc["error"], doc["extended"], len(doc["data"]))
+            if shape in seen:
+                continue
+            seen.add(shape)
+        errors = [e.message for e in validator.iter_errors(doc)]
+        assert not errors, f"{topic}: {errors[:3]}"
+    assert counts[INVALID_TOPIC] == 0
+    for topic in (KEYS.state, KEYS.estimator, KEYS.timing, KEYS.event, KEYS.cmd, KEYS.setpoint, CAN_TOPIC):
+        assert counts[topic] > 0, topic
