@@ -8,18 +8,19 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import typing
 from collections.abc import Sequence
 from pathlib import Path
 
+from youbot_hil.cli.main import Parser
+
 
 def _offline(argv: Sequence[str]) -> int:
     from youbot_hil.system.config import ConfigError, load_daemon_config
 
-    p = argparse.ArgumentParser(prog="firmware-sim offline", description="the closed loop against the model, no bus")
+    p = Parser(prog="firmware-sim offline", description="the closed loop against the model, no bus")
     p.add_argument("--controller", choices=["stkf", "broyden", "oracle", "fixed"], default="stkf")
     p.add_argument("--mode", choices=["paper", "feedforward"], default="paper")
     p.add_argument("--rate", type=float, default=200.0, help="control rate (Hz)")
@@ -82,12 +83,14 @@ def _offline(argv: Sequence[str]) -> int:
 
 
 def _serve(argv: Sequence[str]) -> int:
+    from pydantic import ValidationError
+
     from firmware_sim.config import load_emulator_config
     from firmware_sim.serve import serve
     from youbot_hil.infra import logs
     from youbot_hil.infra.settings import ConfigError
 
-    p = argparse.ArgumentParser(prog="firmware-sim", description="serve the simulated youBot on a CAN bus")
+    p = Parser(prog="firmware-sim", description="serve the simulated youBot on a CAN bus")
     p.add_argument("--can", default=None, help="socketcan:CHANNEL | socketcand://HOST:PORT | virtual:NAME")
     p.add_argument("--config", type=Path, default=None, help="emulator config (TOML)")
     p.add_argument("--robot", default=None, help="robot name (Zenoh prefix youbot/<robot>)")
@@ -95,6 +98,10 @@ def _serve(argv: Sequence[str]) -> int:
     a = p.parse_args(argv)
     try:
         cfg = load_emulator_config(a.config, robot=a.robot, bus=a.can)
+    except ValidationError as err:  # the --can override, validated as the config's [can] bus would be
+        reasons = "; ".join(e["msg"].removeprefix("Value error, ") for e in err.errors(include_url=False))
+        print(f"firmware-sim: --can {a.can}: {reasons}", file=sys.stderr)
+        return 2
     except (ConfigError, ValueError) as err:
         print(err, file=sys.stderr)
         return 2
@@ -109,7 +116,7 @@ def _inject(argv: Sequence[str]) -> int:
     from firmware_sim.inject import InjectError, inject
     from youbot_hil.protocol.messages import FaultName, SimFault
 
-    p = argparse.ArgumentParser(prog="firmware-sim inject", description="inject one fault into a running emulator")
+    p = Parser(prog="firmware-sim inject", description="inject one fault into a running emulator")
     p.add_argument("fault", choices=list(typing.get_args(FaultName)))
     p.add_argument("--node", type=int, default=None, help="node ID (drives 1-9, pose sensor 32)")
     p.add_argument("--value", type=float, default=None, help="probability, seconds, metres, scale or kg, by fault")

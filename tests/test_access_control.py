@@ -2,8 +2,9 @@
 
 The router runs deploy/etc/zenoh-router.json5 (usrpwd + the allow-list ACL) on loopback; the
 emulator and the daemon are its clients (as user daemon), as deployed. Only the operator's
-commands and setpoints reach the daemon; the viewer still reads telemetry and status; a wrong
-password or no credentials cannot connect at all.
+commands and setpoints reach the daemon (a viewer's are refused by the tool as "permission denied");
+the viewer still reads telemetry and status; a wrong password or no credentials cannot connect at
+all, and the tool says "authentication failed", not that nothing listens.
 """
 
 from __future__ import annotations
@@ -73,13 +74,17 @@ def test_only_the_authenticated_operator_commands_the_real_daemon(stack_factory:
                 check=False,
             )
 
-        assert cli(None, "status").returncode == 1  # no credentials: no connection
+        anonymous = cli(None, "status")  # no credentials: no connection
+        assert anonymous.returncode == 1 and "authentication failed" in anonymous.stderr, anonymous.stderr
+        assert "--user" in anonymous.stderr and len(anonymous.stderr.splitlines()) == 1
         bad = cli("viewer", "status", password=tmp_path / "wrong.password")
-        assert bad.returncode == 1 and "cannot reach" in bad.stderr
-        viewer = cli("viewer", "cmd", "activate")  # connected, but the router drops the put
-        assert viewer.returncode == 1 and "did not answer" in viewer.stderr, viewer.stderr
+        assert bad.returncode == 1 and "authentication failed" in bad.stderr and "'viewer'" in bad.stderr, bad.stderr
+        assert len(bad.stderr.splitlines()) == 1
+        viewer = cli("viewer", "cmd", "activate")  # connected, but the router would drop the put
+        assert viewer.returncode == 1 and "permission denied" in viewer.stderr, viewer.stderr
+        assert len(viewer.stderr.splitlines()) == 1
         viewer_sp = cli("viewer", "setpoint", "hold")
-        assert viewer_sp.returncode == 1
+        assert viewer_sp.returncode == 1 and "permission denied" in viewer_sp.stderr, viewer_sp.stderr
         time.sleep(0.3)
         counters = st.status()["counters"]
         assert counters["commands_accepted"] == 0 and counters["setpoints_accepted"] == 0

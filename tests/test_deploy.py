@@ -276,7 +276,8 @@ def test_networkd_files_use_keys_systemd_knows(path: Path) -> None:
 @pytest.mark.parametrize("name", DAEMON_TOMLS)
 def test_daemon_tomls_pass_config_check(name: str) -> None:
     r = subprocess.run(
-        [cli_exe("youbot-hil"), "config", "check", str(ETC / name)],
+        # the credentials it names are made by install.sh on the robot, not here
+        [cli_exe("youbot-hil"), "config", "check", "--no-zenoh-files", str(ETC / name)],
         capture_output=True,
         text=True,
         timeout=120,

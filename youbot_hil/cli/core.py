@@ -10,12 +10,19 @@ from typing import Any
 
 
 def _config_check(args: argparse.Namespace) -> int:
+    from youbot_hil.infra.zenoh_session import file_problems
     from youbot_hil.system.config import ConfigError, load_daemon_config
 
     try:
         cfg = load_daemon_config(Path(args.file))
     except ConfigError as err:
         print(err, file=sys.stderr)
+        return 2
+    # the EDS files were loaded by the validation; the Zenoh files are read by the session only when
+    # it opens, so they are read here
+    problems = [] if args.no_zenoh_files else file_problems(cfg.zenoh)
+    if problems:
+        print("\n".join(f"{args.file}: {p}" for p in problems), file=sys.stderr)
         return 2
     summary = f"robot {cfg.robot}, {cfg.loop.rate_hz:g} Hz, bus {cfg.can.bus}, controller {cfg.controller.name}"
     print(f"{args.file}: ok ({summary})")
@@ -39,6 +46,19 @@ def _schema(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     result: dict[str, Any]
+    bad = [
+        f"--{k} {v:g}"
+        for k, v in (
+            ("steps", args.steps),
+            ("rate", args.rate),
+            ("seconds", args.seconds),
+            ("setpoints", args.setpoints),
+        )
+        if not v > 0
+    ]
+    if bad:
+        print(f"youbot-hil bench: {', '.join(bad)}: must be > 0", file=sys.stderr)
+        return 2
     if args.what == "step":
         from youbot_hil.bench import step
 
@@ -85,8 +105,15 @@ def register(sub: Any) -> None:
 
     cfg = sub.add_parser("config", help="configuration files")
     cfg_sub = cfg.add_subparsers(dest="config_cmd", required=True)
-    check = cfg_sub.add_parser("check", help="validate a config file")
+    check = cfg_sub.add_parser(
+        "check", help="validate a config file and read every file it names (EDS, Zenoh credentials, ACL)"
+    )
     check.add_argument("file")
+    check.add_argument(
+        "--no-zenoh-files",
+        action="store_true",
+        help="do not read the password, dictionary, TLS and ACL files of [zenoh] (a config for another machine)",
+    )
     check.set_defaults(func=_config_check)
 
     sch = sub.add_parser("schema", help="print the JSON schemas of the config and the wire messages")

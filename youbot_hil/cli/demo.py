@@ -13,6 +13,9 @@ def _demo(a: argparse.Namespace) -> int:
     from youbot_hil.evaluation.demo import demo
     from youbot_hil.tools.client import ToolError
 
+    if not (a.duration > 0 and a.laps > 0):
+        print(f"youbot-hil demo: --duration {a.duration:g} and --laps {a.laps:g} must be > 0", file=sys.stderr)
+        return 2
     try:
         summary = demo(Path(a.out), duration=a.duration, laps=a.laps, progress=not a.json)
     except KeyboardInterrupt:

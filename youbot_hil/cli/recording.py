@@ -15,6 +15,13 @@ from typing import Any
 MB = 1024 * 1024
 
 
+def _file_error(err: Exception) -> str:
+    """One line for a file that could not be read: its name and why."""
+    if isinstance(err, OSError) and err.filename is not None:
+        return f"{err.filename}: {err.strerror or err}"
+    return str(err)
+
+
 def _record(args: argparse.Namespace) -> int:
     from youbot_hil.record.recorder import RecordOptions, run
     from youbot_hil.system.config import ConfigError, load_daemon_config
@@ -24,6 +31,14 @@ def _record(args: argparse.Namespace) -> int:
         cfg = load_daemon_config(config_path, args.robot)
     except ConfigError as err:
         print(err, file=sys.stderr)
+        return 2
+    from youbot_hil.infra.zenoh_session import check_endpoint
+
+    try:
+        for ep in args.connect or []:
+            check_endpoint(ep)
+    except ValueError as err:
+        print(f"youbot-hil record: --connect {err}", file=sys.stderr)
         return 2
     if args.chunk_s <= 0 or args.split_mb < 0 or args.split_s < 0:
         print("youbot-hil record: --chunk-s must be > 0, --split-mb and --split-s >= 0", file=sys.stderr)
@@ -54,7 +69,7 @@ def _recover(args: argparse.Namespace) -> int:
     try:
         report = recover(Path(args.input), Path(args.output))
     except (OSError, ValueError, RecordingFormatError) as err:
-        print(f"youbot-hil mcap recover: {err}", file=sys.stderr)
+        print(f"youbot-hil mcap recover: {_file_error(err)}", file=sys.stderr)
         return 1
     state = "was complete" if report.complete else f"was cut short: {report.truncated or 'no summary'}"
     print(f"{report.output}: {report.messages} messages on {report.channels} channels (the input {state})")
@@ -68,7 +83,7 @@ def _inspect(args: argparse.Namespace) -> int:
     try:
         report = inspect(Path(args.file), args.gap_factor)
     except (OSError, RecordingFormatError) as err:
-        print(f"youbot-hil inspect: {err}", file=sys.stderr)
+        print(f"youbot-hil inspect: {_file_error(err)}", file=sys.stderr)
         return 1
     if args.json:
         print(json.dumps(report, indent=2))
@@ -85,8 +100,28 @@ def _inspect(args: argparse.Namespace) -> int:
             head[name] = {k: v for k, v in report["metadata"][name].items() if k != "by_topic"}
     print_table(f"recording {args.file}", head)
     columns = ["topic", "schema", "count", "rate_hz", "gaps", "max_gap_s", "drops"]
-    print_rows(f"channels (gaps: intervals > {args.gap_factor:g} x the median)", summary_rows(report), columns)
+    rows = summary_rows(report)
+    # the robot's prefix once, in the title: the topics then fit 80 columns whole
+    robot = report["metadata"].get("recording", {}).get("robot")
+    prefix = f"youbot/{robot}/" if robot else ""
+    if prefix:
+        rows = [{**r, "topic": str(r["topic"]).removeprefix(prefix)} for r in rows]
+    under = f" of {prefix}" if prefix else ""
+    title = f"channels{under} (gaps: intervals > {args.gap_factor:g} x the median)"
+    print_rows(title, rows, columns, whole=("topic",))
+    _warn_truncated("inspect", args.file, report["complete"], report["truncated"])
     return 0
+
+
+def _warn_truncated(tool: str, file: str, complete: bool, truncated: str | None) -> None:
+    """One line on stderr when a recording did not end as a finished file does."""
+    if truncated or not complete:
+        why = truncated or "it has no footer"
+        print(
+            f"youbot-hil {tool}: warning: {file} is truncated ({why}): what follows its last closed chunk is "
+            f"missing; youbot-hil mcap recover {file} FIXED.mcap writes a complete file of the rest",
+            file=sys.stderr,
+        )
 
 
 def _plot(args: argparse.Namespace) -> int:
@@ -97,10 +132,11 @@ def _plot(args: argparse.Namespace) -> int:
     try:
         run = recorded_run(Path(args.file), args.segment)
     except (OSError, ValueError, IndexError, RecordingFormatError) as err:
-        print(f"youbot-hil plot: {err}", file=sys.stderr)
+        print(f"youbot-hil plot: {_file_error(err)}", file=sys.stderr)
         return 1
     title = f"{Path(args.file).name}: tracking segment {run.segment + 1} of {run.segments}"
     plot_fig4(run.history, Path(args.output), title=title)
+    _warn_truncated("plot", args.file, run.complete, run.truncated)
     m = run.metrics
     summary = {
         "figure": args.output,
@@ -110,6 +146,7 @@ def _plot(args: argparse.Namespace) -> int:
         "rms_error_mm": m.rms_error_mm,
         "max_error_mm": m.max_error_mm,
         "jacobian_rel_error": m.jacobian_rel_error,
+        "truncated": run.truncated or (None if run.complete else "no footer"),
     }
     if args.json:
         print(json.dumps(summary))
@@ -124,14 +161,28 @@ def _replay(args: argparse.Namespace) -> int:
     import can
 
     from youbot_hil.infra.canbus import open_bus
-    from youbot_hil.infra.zenoh_session import SessionError, open_session
-    from youbot_hil.record.reader import RecordingFormatError
+    from youbot_hil.infra.zenoh_session import SessionError, check_endpoint, open_session
+    from youbot_hil.record.reader import Recording, RecordingFormatError
     from youbot_hil.record.recorder import connect_config
     from youbot_hil.record.replay import replay
 
     if not args.zenoh_connect and not args.can:
         print("youbot-hil replay: nowhere to replay to: give --zenoh-connect and/or --can", file=sys.stderr)
         return 2
+    if args.rate < 0:
+        print(f"youbot-hil replay: --rate {args.rate:g}: must be >= 0 (0: as fast as possible)", file=sys.stderr)
+        return 2
+    try:
+        for ep in args.zenoh_connect or []:
+            check_endpoint(ep)
+    except ValueError as err:
+        print(f"youbot-hil replay: --zenoh-connect {err}", file=sys.stderr)
+        return 2
+    try:  # the file first: nothing is connected to for a file that is not a recording
+        Recording(Path(args.file)).check()
+    except (OSError, RecordingFormatError) as err:
+        print(f"youbot-hil replay: {_file_error(err)}", file=sys.stderr)
+        return 1
     session = bus = None
     try:
         if args.zenoh_connect:
@@ -184,7 +235,7 @@ def _export(args: argparse.Namespace) -> int:
     try:
         done = export_can(Path(args.file), out, fmt, args.interface)
     except (OSError, RecordingFormatError) as err:
-        print(f"youbot-hil export: {err}", file=sys.stderr)
+        print(f"youbot-hil export: {_file_error(err)}", file=sys.stderr)
         return 1
     note = f" ({done.left_out} frames {fmt} cannot hold left out)" if done.left_out else ""
     print(f"{out}: {done.frames} frames, {fmt}{note}")

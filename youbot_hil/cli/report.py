@@ -49,8 +49,11 @@ def print_table(title: str, data: Mapping[str, Any]) -> None:
     Console().print(t)
 
 
-def print_rows(title: str, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> None:
-    """One row per result, the given columns; a cell never truncates (it wraps)."""
+def print_rows(
+    title: str, rows: Sequence[Mapping[str, Any]], columns: Sequence[str], whole: Sequence[str] = ()
+) -> None:
+    """One row per result, the given columns; a cell never truncates (it wraps); the columns in whole
+    get the width of their longest cell first (names that should read as one piece)."""
     if not HAVE_RICH:
         print(title)
         cells = [[_fmt(r.get(c, "")) for c in columns] for r in rows]
@@ -64,7 +67,12 @@ def print_rows(title: str, rows: Sequence[Mapping[str, Any]], columns: Sequence[
 
     t = Table(title=title)
     for c in columns:
-        t.add_column(c, overflow="fold")
+        t.add_column(
+            c,
+            overflow="fold",
+            no_wrap=c in whole,
+            min_width=max([len(c)] + [len(_fmt(r.get(c, ""))) for r in rows]) if c in whole else None,
+        )
     for r in rows:
         t.add_row(*[_fmt(r.get(c, "")) for c in columns])
     Console().print(t)

@@ -1,7 +1,9 @@
 """Operator tools over Zenoh: setpoint, cmd, status, watch, fleet.
 
 Each connects as a Zenoh client, acts, and exits 0 on success, 1 when the daemon refused,
-rejected or did not answer within the timeout (with the reason), 2 on bad usage.
+rejected or did not answer within the timeout, or the router refused the login or the permission
+(with the reason), 2 on bad usage: endpoints, login files and setpoints are checked before anything
+is sent, against the same models the daemon uses.
 """
 
 from __future__ import annotations
@@ -38,15 +40,67 @@ def _report(answer: Any) -> int:
     return 1
 
 
+class UsageError(Exception):
+    """A mistake in the command line, found before anything is sent: exit 2."""
+
+
+def _check_usage(a: argparse.Namespace) -> None:
+    """What can be checked without the network: the endpoints, the login, the timeout."""
+    from youbot_hil.infra.zenoh_session import check_endpoint
+
+    for ep in a.connect or []:
+        try:
+            check_endpoint(ep)
+        except ValueError as err:
+            raise UsageError(f"--connect {err}") from None
+    if (a.user is None) != (a.password_file is None):
+        raise UsageError("--user and --password-file go together")
+    if a.password_file is not None and not a.password_file.is_file():
+        raise UsageError(f"--password-file {a.password_file}: no such file")
+    if not a.timeout > 0:
+        raise UsageError(f"--timeout {a.timeout:g}: must be > 0 s")
+
+
 def _guard(fn: Any, a: argparse.Namespace) -> int:
     from youbot_hil.tools.client import ToolError
 
     try:
+        _check_usage(a)
         code: int = fn(a)
         return code
+    except UsageError as err:
+        print(f"youbot-hil {a.cmd}: {err}", file=sys.stderr)
+        return 2
     except ToolError as err:
         print(f"youbot-hil {a.cmd}: {err}", file=sys.stderr)
         return 1
+
+
+def _waypoints(file: str) -> Any:
+    try:
+        return json.loads(Path(file).read_text(encoding="utf-8"))
+    except OSError as err:
+        raise UsageError(f"--file {file}: {err.strerror or err}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise UsageError(f"--file {file}: not JSON ({err})") from None
+
+
+def _checked(target: dict[str, Any]) -> dict[str, Any]:
+    """target if the daemon's own model takes it (ranges, finite numbers, shapes), else UsageError with
+    every problem on one line: nothing invalid is sent."""
+    from pydantic import ValidationError
+
+    from youbot_hil.protocol.messages import Setpoint
+
+    try:
+        Setpoint.model_validate({"target": target})
+    except ValidationError as err:
+        problems = [
+            f"{'.'.join(str(p) for p in e['loc'][2:]) or 'target'}: {e['msg']}"
+            for e in err.errors(include_url=False, include_input=False)
+        ]
+        raise UsageError(f"invalid {target['kind']} setpoint: {'; '.join(problems)}") from None
+    return target
 
 
 def _setpoint(a: argparse.Namespace) -> int:
@@ -63,18 +117,18 @@ def _setpoint(a: argparse.Namespace) -> int:
     elif a.kind == "pose":
         target = {"kind": "pose", "position": [a.x, a.y, a.z], "speed": a.speed}
     elif a.kind == "waypoints":
-        if a.file:
-            points = json.loads(Path(a.file).read_text())
-        else:
-            points = [{"t": p[0], "position": p[1:]} for p in a.point or []]
+        points = _waypoints(a.file) if a.file else [{"t": p[0], "position": p[1:]} for p in a.point or []]
         target = {"kind": "waypoints", "points": points}
     else:
         target = {"kind": "hold"}
+    target = _checked(target)
     with _client(a) as c:
         return _report(c.setpoint(target))
 
 
 def _cmd(a: argparse.Namespace) -> int:
+    if (a.command == "controller") != (a.name is not None):
+        raise UsageError("NAME goes with controller only: cmd controller stkf|broyden|fixed")
     with _client(a) as c:
         return _report(c.command(a.command, a.name))
 

@@ -32,6 +32,8 @@ class RecordedRun:
     segment: int
     segments: int
     metrics: TrackingMetrics
+    complete: bool = True  #: the file ended as a finished recording does (its footer read)
+    truncated: str | None = None  #: where and why reading stopped early, for a killed recording
 
 
 def _nearest(sorted_t: Array, t: Array) -> NDArray[np.intp]:
@@ -97,7 +99,7 @@ def recorded_run(path: Path, segment: int = -1) -> RecordedRun:
         err = np.array([jacobian_rel_error(ej[i], tj[truth_of[i]]) for i in range(len(et))])
         history.jacobian_error = err[_nearest(et, stamps)]
     metrics = tracking_metrics(history, float(history.t[0]), float(history.t[-1]))
-    return RecordedRun(history, stamps, segment % len(rows), len(rows), metrics)
+    return RecordedRun(history, stamps, segment % len(rows), len(rows), metrics, rec.complete, rec.truncated)
 
 
 def history_from_mcap(path: Path, segment: int = -1) -> RunHistory:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import re
+import socket
 from pathlib import Path
 from typing import Any, Literal
 
@@ -136,6 +137,69 @@ def build_config(cfg: ZenohConfig, *, listen: bool = True) -> zenoh.Config:
     except (zenoh.ZError, OSError, ValueError) as err:
         raise SessionError(f"zenoh config: {zenoh_reason(err)}") from None
     return zc
+
+
+def listening(ep: str, timeout_s: float = 0.5) -> bool | None:
+    """Whether something accepts a TCP connection at a tcp/ endpoint (None: not a TCP endpoint)."""
+    proto, _, rest = ep.partition("/")
+    if proto != "tcp":
+        return None
+    host, _, port = rest.split("?", 1)[0].split("#", 1)[0].rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+def unreachable(connect: list[str], user: str | None) -> str:
+    """Why a session to these endpoints did not open, for the operator: Zenoh says "unable to connect"
+    both when nothing listens and when the router refused the login, so a TCP connection tells them apart."""
+    up = [ep for ep in connect if listening(ep)]
+    where = ", ".join(connect)
+    if not up:
+        return f"cannot reach {where}: no daemon or router is listening there"
+    if user is not None:
+        return (
+            f"authentication failed at {', '.join(up)}: the router refused user {user!r} "
+            "(wrong user or password in --password-file?)"
+        )
+    return f"authentication failed at {', '.join(up)}: the router wants a login (--user and --password-file)"
+
+
+#: the fields of ZenohConfig that name files
+FILE_FIELDS = (
+    "password_file",
+    "usrpwd_dictionary_file",
+    "tls_root_ca",
+    "tls_certificate",
+    "tls_private_key",
+    "access_control_file",
+)
+
+
+def file_problems(cfg: ZenohConfig, section: str = "zenoh") -> list[str]:
+    """``section.field: reason`` for every file the section names that cannot be read, and for the
+    session config they make that zenoh refuses (a password file, an access-control block that does not
+    parse): what ``config check`` adds to the validation, since a session reads them only when it opens."""
+    problems = []
+    for name in FILE_FIELDS:
+        path = getattr(cfg, name)
+        if path is None:
+            continue
+        try:
+            Path(path).read_bytes()
+        except OSError as err:
+            problems.append(f"{section}.{name}: cannot read {path}: {err.strerror or err}")
+    if not problems:
+        try:
+            build_config(cfg)
+        except SessionError as err:
+            if cfg.access_control_file is not None and "Json5" in str(err):
+                problems.append(f"{section}.access_control_file: {cfg.access_control_file}: not valid JSON5")
+            else:
+                problems.append(f"{section}: {str(err).splitlines()[0]}")
+    return problems
 
 
 def json_encoding(model: str) -> zenoh.Encoding:

@@ -22,7 +22,8 @@ def twist_to_wheels_matrix(
 ) -> Array:
     """4x3 matrix: wheel rad/s = M @ (vx, vy, wz) (cartesianVelocityToWheelVelocities)."""
     g = (front_rear + left_right) / 2.0  # youbot_driver's geom_factor
-    return np.array([[-1.0, 1.0, g], [1.0, 1.0, g], [-1.0, -1.0, g], [1.0, -1.0, g]]) / radius
+    m: Array = np.array([[-1.0, 1.0, g], [1.0, 1.0, g], [-1.0, -1.0, g], [1.0, -1.0, g]]) / radius
+    return m
 
 
 def wheels_to_twist_matrix(
@@ -32,6 +33,7 @@ def wheels_to_twist_matrix(
 ) -> Array:
     """3x4 matrix: (vx, vy, wz) = M @ wheel rad/s (wheelVelocitiesToCartesianVelocity)."""
     g = (front_rear + left_right) / 2.0
-    return np.array([[-1.0, 1.0, -1.0, 1.0], [1.0, 1.0, -1.0, -1.0], [1.0 / g, 1.0 / g, 1.0 / g, 1.0 / g]]) * (
+    m: Array = np.array([[-1.0, 1.0, -1.0, 1.0], [1.0, 1.0, -1.0, -1.0], [1.0 / g, 1.0 / g, 1.0 / g, 1.0 / g]]) * (
         radius / 4.0
     )
+    return m

@@ -31,7 +31,7 @@ def _holes(values: array[int], step: int | None) -> dict[str, int]:
     resets = int((d <= 0).sum())
     if rising.size == 0:
         return {"drops": 0, "resets": resets}
-    step = step or int(np.median(rising))
+    step = step or int(np.median(rising.astype(np.float64)))
     return {"drops": int((rising // step - 1)[rising > step].sum()), "resets": resets}
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Generator, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,7 +51,7 @@ class Recording:
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
 
-    def records(self) -> Iterator[McapRecord]:
+    def records(self) -> Generator[McapRecord, None, None]:
         """Every record in file order, chunks opened; stops quietly at a torn end."""
         self.truncated = None
         self.complete = False
@@ -73,6 +73,15 @@ class Recording:
             except (McapError, struct.error, ValueError, RuntimeError) as err:
                 # a killed writer: a torn chunk, no summary; everything before it was yielded
                 self.truncated = f"ends after {f.tell()} bytes without a summary ({type(err).__name__}: {err})"
+
+    def check(self) -> None:
+        """Raise now (OSError, RecordingFormatError) if the file cannot be read as MCAP at all, before a
+        tool connects anywhere; reads the magic and the header only."""
+        records = self.records()
+        try:
+            next(records, None)
+        finally:
+            records.close()
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[Recorded]:
         """Messages (optionally of some topics only), in file order; fills metadata, schemas, channels."""

@@ -28,6 +28,7 @@ import structlog
 import zenoh
 
 from youbot_hil.infra.sdnotify import SdNotifier
+from youbot_hil.infra.zenoh_session import zenoh_reason
 
 #: where the router listens when neither the file nor --listen names an endpoint
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
@@ -108,7 +109,7 @@ def load_router_config(
     try:
         cfg = zenoh.Config.from_file(str(path))
     except (zenoh.ZError, OSError, ValueError) as err:
-        raise RouterConfigError(f"{path}: {err}") from None
+        raise RouterConfigError(f"{path}: {zenoh_reason(err).removeprefix(f'{path}: ')}") from None
     notes: list[str] = []
     warnings: list[str] = []
     base = path.resolve().parent

@@ -15,12 +15,12 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, cast
 
 import zenoh
 
 from youbot_hil.infra.events import wait_for_event
-from youbot_hil.infra.zenoh_session import json_encoding, open_session, tool_config
+from youbot_hil.infra.zenoh_session import SessionError, build_config, json_encoding, tool_config, unreachable
 from youbot_hil.protocol.keys import ALIVE_ALL, Keys, robot_of
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
@@ -54,10 +54,16 @@ class ToolClient:
         self.keys = Keys(robot)
         self.connect = connect or [DEFAULT_CONNECT]
         self.timeout_s = timeout_s
+        self.user = user
         try:
-            self.session = open_session(tool_config(self.connect, user=user, password_file=password_file), listen=False)
-        except Exception:
-            raise ToolError(f"cannot reach {', '.join(self.connect)}: no daemon or router is listening there") from None
+            cfg = tool_config(self.connect, user=user, password_file=password_file)
+            config = build_config(cfg, listen=False)
+        except (SessionError, ValueError) as err:  # a bad endpoint, an unreadable password file
+            raise ToolError(str(err).splitlines()[0]) from None
+        try:
+            self.session = zenoh.open(config)
+        except (zenoh.ZError, OSError, ValueError):
+            raise ToolError(unreachable(self.connect, user)) from None
 
     def __enter__(self) -> ToolClient:
         return self
@@ -119,6 +125,7 @@ class ToolClient:
     def send(self, key: str, doc: dict[str, Any], model: str, priority: zenoh.Priority) -> Answer:
         """Put doc (a seq is added) and wait for the daemon's event about it."""
         self.require_alive()
+        self._require_permission(key)
         seq = random.randrange(1, 2**31)
         doc = {**doc, "seq": seq, "stamp": time.time()}
         events = self.session.declare_subscriber(self.keys.event, zenoh.handlers.RingChannel(256))
@@ -137,6 +144,25 @@ class ToolClient:
         finally:
             events.undeclare()
         raise ToolError(f"the daemon did not answer {key} (seq {seq}) within {self.timeout_s:g} s")
+
+    def _require_permission(self, key: str) -> None:
+        """ToolError when, logged in, the daemon is alive but its subscriber on key never shows: the
+        router's access control hides it from users who may not put there, and would drop the put
+        silently (Zenoh gives the sender no error)."""
+        if self.user is None:
+            return
+        pub = self.session.declare_publisher(key)
+        try:
+            end = time.monotonic() + min(1.0, self.timeout_s)
+            while not cast(Any, pub.matching_status).matching:  # a MatchingStatus (the stubs say bool)
+                if time.monotonic() > end:
+                    raise ToolError(
+                        f"permission denied: user {self.user!r} may not put on {key} "
+                        "(the router's access control; only an operator may)"
+                    )
+                time.sleep(0.01)
+        finally:
+            pub.undeclare()
 
     def command(self, command: str, controller: str | None = None) -> Answer:
         """A command on …/cmd, at real-time priority (never queued behind telemetry)."""
