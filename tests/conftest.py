@@ -23,3 +23,17 @@ def stack_factory(tmp_path: Path) -> Iterator[type[Stack]]:
     yield make  # type: ignore[misc]
     for s in made:
         s.close()
+
+
+@pytest.fixture(scope="session")
+def demo_summary(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    """One short demo (one lap in 8 s) for the session: its summary, with its recording and figure."""
+    from youbot_hil.evaluation.demo import demo
+
+    for _ in range(2):  # once more only when a stall of this shared machine faulted the daemon
+        try:
+            return demo(tmp_path_factory.mktemp("demo"), duration=8.0, laps=1.0, progress=False)
+        except RuntimeError as err:
+            if "the daemon faulted" not in str(err):
+                raise
+    return demo(tmp_path_factory.mktemp("demo"), duration=8.0, laps=1.0, progress=False)

@@ -8,15 +8,18 @@ One short demo (one lap in 8 s), read back with mcap's own reader and jsonschema
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 from collections import Counter
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from youbot_hil.evaluation.demo import demo
+from tests.stack import BIN
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.record.schemas import CAN_TOPIC, INVALID_TOPIC
 
@@ -24,9 +27,9 @@ KEYS = Keys("youbot1")
 
 
 @pytest.fixture(scope="module")
-def messages(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[tuple[str, Any, Any]]]:
+def messages(demo_summary: dict[str, Any]) -> Iterator[list[tuple[str, Any, Any]]]:
     """(topic, decoded message, the channel's validator) for every message, in log-time order."""
-    summary = demo(tmp_path_factory.mktemp("demo"), duration=8.0, laps=1.0, progress=False)
+    summary = demo_summary
     out: list[tuple[str, Any, Any]] = []
     validators: dict[int, Any] = {}
     with open(summary["recording"], "rb") as f:
@@ -77,3 +80,20 @@ def test_every_message_of_the_demo_recording_is_valid_against_its_stored_schema(
     assert counts[INVALID_TOPIC] == 0
     for topic in (KEYS.state, KEYS.estimator, KEYS.timing, KEYS.event, KEYS.cmd, KEYS.setpoint, CAN_TOPIC):
         assert counts[topic] > 0, topic
+
+
+@pytest.mark.slow
+def test_plot_and_inspect_say_when_a_recording_is_truncated(demo_summary: dict[str, Any], tmp_path: Path) -> None:
+    whole = Path(demo_summary["recording"])
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size * 2 // 3])  # a recorder killed mid-run
+    env = {**os.environ, "COLUMNS": "80"}
+    for argv in (["plot", str(cut), "-o", str(tmp_path / "f.png")], ["inspect", str(cut)]):
+        r = subprocess.run([str(BIN / "youbot-hil"), *argv], capture_output=True, text=True, env=env, check=False)
+        assert r.returncode == 0, r.stderr
+        (line,) = r.stderr.splitlines()
+        assert "warning" in line and "is truncated" in line and "mcap recover" in line, line
+        if argv[0] == "inspect":  # at 80 columns the topics read whole, the robot's prefix in the title
+            assert "channels of youbot/youbot1/" in r.stdout and " telemetry/state " in r.stdout, r.stdout
+    ok = subprocess.run([str(BIN / "youbot-hil"), "inspect", str(whole)], capture_output=True, text=True, check=False)
+    assert ok.returncode == 0 and ok.stderr == "", ok.stderr

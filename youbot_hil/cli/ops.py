@@ -12,8 +12,20 @@ from typing import Any
 
 def _router(args: argparse.Namespace) -> int:
     from youbot_hil.infra import logs
-    from youbot_hil.system.router import RouterConfigError, load_router_config, serve
+    from youbot_hil.system.router import RouterConfigError, load_router_config, new_users, serve
 
+    if args.new_users:
+        try:
+            written = new_users(Path(args.new_users))
+        except OSError as err:
+            print(f"youbot-hil router: {err.filename}: {err.strerror}", file=sys.stderr)
+            return 1
+        print(f"{written[0]}: users {', '.join(p.stem for p in written[1:])} with random passwords (mode 0600)")
+        print(f"{', '.join(str(p) for p in written[1:])}: each user's password, for --password-file")
+        return 0
+    if args.config is None:
+        print("youbot-hil router: give --config ROUTER.json5 (or --new-users FILE)", file=sys.stderr)
+        return 2
     try:
         rc = load_router_config(
             Path(args.config),
@@ -44,8 +56,13 @@ def register(sub: Any) -> None:
         description="Run a Zenoh router from a JSON5 config until SIGTERM/SIGINT. Multicast scouting is forced "
         "off unless the file explicitly enables it; with no listen endpoint it listens on 127.0.0.1:7447 only.",
     )
+    r.add_argument("--config", help="Zenoh router config (JSON5), e.g. /etc/youbot-hil/zenoh-router.json5")
     r.add_argument(
-        "--config", required=True, help="Zenoh router config (JSON5), e.g. /etc/youbot-hil/zenoh-router.json5"
+        "--new-users",
+        metavar="FILE",
+        default=None,
+        help="write a user:password dictionary for the shipped ACL's users (operator, viewer, daemon, recorder) "
+        "with random passwords, and USER.password files beside it, then exit; never overwrites",
     )
     r.add_argument("--listen", action="append", metavar="EP", help="listen endpoint, replaces the file's (repeatable)")
     r.add_argument(

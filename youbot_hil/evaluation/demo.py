@@ -28,7 +28,7 @@ def demo(out_root: Path, duration: float = 40.0, laps: float = 2.0, progress: bo
     from youbot_hil.evaluation.fig4 import plot_fig4
     from youbot_hil.evaluation.history import history_from_mcap
 
-    run_dir = out_root / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    run_dir = out_root.resolve() / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")  # the summary's paths absolute
     spec = CircleRun(run_dir, laps=laps, duration=duration, bus="socketcan:vcan0" if vcan_available() else None)
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task("bring-up and probe", total=duration)

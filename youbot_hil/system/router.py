@@ -15,6 +15,7 @@ docs/notes/zenoh-recipes.md section 3).
 from __future__ import annotations
 
 import json
+import os
 import signal
 import threading
 import time
@@ -148,7 +149,8 @@ def load_router_config(
     connect = _endpoints(_get(cfg, "connect/endpoints")) or []
 
     if usrpwd_dictionary is not None:
-        _set(cfg, "transport/auth/usrpwd/dictionary_file", str(usrpwd_dictionary))
+        # a path on the command line is the caller's: relative to the working folder, not the file's
+        _set(cfg, "transport/auth/usrpwd/dictionary_file", str(Path(usrpwd_dictionary).resolve()))
     for key in PATH_KEYS:
         value = _get(cfg, key)
         if isinstance(value, str) and value and not Path(value).is_absolute():
@@ -173,6 +175,33 @@ def load_router_config(
         notes=notes,
         warnings=warnings,
     )
+
+
+#: the users of the shipped ACL (deploy/etc/zenoh-router.json5), as deploy/install.sh makes them
+USERS = ("operator", "viewer", "daemon", "recorder")
+
+
+def new_users(dictionary: Path, users: Sequence[str] = USERS) -> list[Path]:
+    """Write a usrpwd dictionary with a random password per user (mode 0600) and, beside it, one
+    ``USER.password`` file each (0600) for the tools' ``--password-file``; the files written.
+
+    FileExistsError if any of them exists: passwords are made once, never replaced.
+    """
+    import secrets
+
+    folder = dictionary.parent
+    pw = {u: secrets.token_urlsafe(18) for u in users}
+    targets = [dictionary, *(folder / f"{u}.password" for u in users)]
+    for t in targets:
+        if t.exists():
+            raise FileExistsError(17, "exists, not replaced (passwords are made once)", str(t))
+    folder.mkdir(parents=True, exist_ok=True)
+    texts = ["".join(f"{u}:{p}\n" for u, p in pw.items()), *(f"{p}\n" for p in pw.values())]
+    for t, text in zip(targets, texts, strict=True):
+        fd = os.open(t, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+    return targets
 
 
 def _links(session: zenoh.Session) -> set[tuple[str, str]]:
