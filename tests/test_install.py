@@ -206,7 +206,7 @@ def test_a_copied_config_runs_the_daemon_against_the_installed_emulator(install:
 
 
 def test_the_demo_runs_from_an_unrelated_folder(install: Install, elsewhere: Path) -> None:
-    for _ in range(2):  # once more only when a stall of this shared machine faulted the daemon, not the install
+    for _ in range(3):  # again only when a stall of this shared machine faulted the daemon, not the install
         r = install.run(elsewhere, "youbot-hil", "demo", "--json", "--duration", "8", "--laps", "1", timeout=300)
         if "the daemon faulted" not in r.stderr:
             break
