@@ -97,3 +97,16 @@ def test_plot_and_inspect_say_when_a_recording_is_truncated(demo_summary: dict[s
             assert "channels of youbot/youbot1/" in r.stdout and " telemetry/state " in r.stdout, r.stdout
     ok = subprocess.run([str(BIN / "youbot-hil"), "inspect", str(whole)], capture_output=True, text=True, check=False)
     assert ok.returncode == 0 and ok.stderr == "", ok.stderr
+
+
+def test_a_reader_reports_its_progress_through_the_file(demo_summary: dict[str, Any]) -> None:
+    """What the recording tools' progress bars show: bytes read, rising to the file's size."""
+    from youbot_hil.record.reader import Recording
+
+    path = Path(demo_summary["recording"])
+    seen: list[tuple[int, int]] = []
+    n = sum(1 for _ in Recording(path, lambda done, total: seen.append((done, total))).messages())
+    size = path.stat().st_size
+    assert n > 10_000 and len(seen) > 5
+    assert all(total == size for _, total in seen) and seen[-1][0] == size
+    assert [d for d, _ in seen] == sorted(d for d, _ in seen)

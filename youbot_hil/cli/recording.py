@@ -63,11 +63,13 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _recover(args: argparse.Namespace) -> int:
+    from youbot_hil.cli.report import file_progress
     from youbot_hil.record.reader import RecordingFormatError
     from youbot_hil.record.recover import recover
 
     try:
-        report = recover(Path(args.input), Path(args.output))
+        with file_progress(f"recovering {args.input}") as progress:
+            report = recover(Path(args.input), Path(args.output), progress)
     except (OSError, ValueError, RecordingFormatError) as err:
         print(f"youbot-hil mcap recover: {_file_error(err)}", file=sys.stderr)
         return 1
@@ -77,11 +79,13 @@ def _recover(args: argparse.Namespace) -> int:
 
 
 def _inspect(args: argparse.Namespace) -> int:
+    from youbot_hil.cli.report import file_progress
     from youbot_hil.record.inspect import inspect, summary_rows
     from youbot_hil.record.reader import RecordingFormatError
 
     try:
-        report = inspect(Path(args.file), args.gap_factor)
+        with file_progress(f"reading {args.file}") as progress:
+            report = inspect(Path(args.file), args.gap_factor, progress)
     except (OSError, RecordingFormatError) as err:
         print(f"youbot-hil inspect: {_file_error(err)}", file=sys.stderr)
         return 1
@@ -125,12 +129,14 @@ def _warn_truncated(tool: str, file: str, complete: bool, truncated: str | None)
 
 
 def _plot(args: argparse.Namespace) -> int:
+    from youbot_hil.cli.report import file_progress
     from youbot_hil.evaluation.fig4 import plot_fig4
     from youbot_hil.evaluation.history import recorded_run
     from youbot_hil.record.reader import RecordingFormatError
 
     try:
-        run = recorded_run(Path(args.file), args.segment)
+        with file_progress(f"reading {args.file}") as progress:
+            run = recorded_run(Path(args.file), args.segment, progress)
     except (OSError, ValueError, IndexError, RecordingFormatError) as err:
         print(f"youbot-hil plot: {_file_error(err)}", file=sys.stderr)
         return 1
@@ -232,8 +238,11 @@ def _export(args: argparse.Namespace) -> int:
             return usage(f"which format is {out.name}? give --format ({', '.join(FORMATS)}) or a suffix: {known}")
         if fmt not in FORMATS:
             return usage(f"--format {fmt!r}: not one of {', '.join(FORMATS)}")
+    from youbot_hil.cli.report import file_progress
+
     try:
-        done = export_can(Path(args.file), out, fmt, args.interface)
+        with file_progress(f"exporting {args.file}") as progress:
+            done = export_can(Path(args.file), out, fmt, args.interface, progress)
     except (OSError, RecordingFormatError) as err:
         print(f"youbot-hil export: {_file_error(err)}", file=sys.stderr)
         return 1

@@ -7,7 +7,9 @@ daemon), plain aligned text, so every command still answers.
 from __future__ import annotations
 
 import importlib.util
-from collections.abc import Mapping, Sequence
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 HAVE_RICH = importlib.util.find_spec("rich") is not None
@@ -76,3 +78,39 @@ def print_rows(
     for r in rows:
         t.add_row(*[_fmt(r.get(c, "")) for c in columns])
     Console().print(t)
+
+
+#: a recording tool shows its progress once it has run this long
+PROGRESS_AFTER_S = 2.0
+
+
+@contextmanager
+def file_progress(what: str, after_s: float = PROGRESS_AFTER_S) -> Iterator[Callable[[int, int], None] | None]:
+    """A progress callback (bytes read, file size) for a reader: a rich bar on stderr (stdout stays the
+    tool's answer), shown only on a terminal and only once the work has taken after_s; None without rich."""
+    if not HAVE_RICH:
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
+
+    console = Console(stderr=True)
+    bar = Progress(
+        TextColumn(what), BarColumn(), DownloadColumn(), TimeRemainingColumn(), console=console, transient=True
+    )
+    start = time.monotonic()
+    task: list[Any] = []
+
+    def update(done: int, total: int) -> None:
+        if not task:
+            if not console.is_terminal or time.monotonic() - start < after_s:
+                return
+            bar.start()
+            task.append(bar.add_task(what, total=total))
+        bar.update(task[0], completed=done, total=total)
+
+    try:
+        yield update
+    finally:
+        if task:
+            bar.stop()

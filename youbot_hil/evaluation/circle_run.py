@@ -1,6 +1,8 @@
 """One run of the paper's circle over the bus: the demo's run, and the accuracy benchmark's.
 
-Starts emulator, daemon and recorder (youbot_hil.evaluation.topology), activates, sends the circle,
+Starts emulator, recorder and daemon, in that order (youbot_hil.evaluation.topology: the recorder has
+subscribed and opened the bus before the daemon starts, and has recorded the daemon before it is
+activated, so the recording holds the whole run), activates, sends the circle,
 optionally injects emulator faults during it, and measures the last lap from the recording
 (so the Jacobian error against the emulator's ground truth comes with it) together with the
 loop's timing from the daemon's telemetry and status.

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from youbot_hil.evaluation.analysis import Array, RunHistory, TrackingMetrics, jacobian_rel_error, tracking_metrics
 from youbot_hil.protocol.messages import EstimatorTelemetry, SimTruth, StateTelemetry
-from youbot_hil.record.reader import Recording
+from youbot_hil.record.reader import Progress, Recording
 from youbot_hil.record.schemas import schema_name
 
 STATE, ESTIMATOR, TRUTH = schema_name(StateTelemetry), schema_name(EstimatorTelemetry), schema_name(SimTruth)
@@ -50,13 +50,13 @@ def _by_stamp(stamps: list[float], values: list[Array]) -> tuple[Array, Array]:
     return np.asarray(stamps)[order], np.asarray(values)[order]
 
 
-def recorded_run(path: Path, segment: int = -1) -> RecordedRun:
+def recorded_run(path: Path, segment: int = -1, progress: Progress | None = None) -> RecordedRun:
     """The RunHistory of one trajectory (segment -1: the last); ValueError if the recording has none.
 
     A segment is one setpoint followed while active: it ends when a new setpoint starts, the
     robot leaves active, or its trajectory clock restarts. Holds for a stale pose stay inside.
     """
-    rec = Recording(path)
+    rec = Recording(path, progress)
     rows: list[list[tuple[float, float, StateTelemetry]]] = []
     est_t: list[float] = []
     est_j: list[Array] = []

@@ -26,7 +26,7 @@ from typing import Any, Final
 
 import can
 
-from youbot_hil.record.reader import Recording
+from youbot_hil.record.reader import Progress, Recording
 from youbot_hil.record.schemas import CAN_TOPIC, can_message
 
 CAN_ERR_FLAG: Final = 0x20000000
@@ -94,10 +94,10 @@ def candump_line(frame: dict[str, Any], interface: str, fallback_ns: int = 0) ->
     return f"({sec:010d}.{usec:06d}) {interface} {head}#{body}\n"
 
 
-def export_can(path: Path, out: Path, fmt: str, interface: str = "can0") -> Exported:
+def export_can(path: Path, out: Path, fmt: str, interface: str = "can0", progress: Progress | None = None) -> Exported:
     """Write every recorded frame of path to out in format fmt (one of FORMATS); interface names the
     bus on candump lines."""
-    frames = Recording(path).messages([CAN_TOPIC])
+    frames = Recording(path, progress).messages([CAN_TOPIC])
     n = 0
     if fmt == "candump":
         with open(out, "w", encoding="ascii") as f:

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from youbot_hil.record.reader import Recording
+from youbot_hil.record.reader import Progress, Recording
 from youbot_hil.record.schemas import CAN_TOPIC, INVALID_TOPIC
 
 MIN_FOR_GAPS = 10  #: fewer messages than this: too few for a typical interval
@@ -49,9 +49,9 @@ def _iso(ns: int) -> str:
     return datetime.fromtimestamp(ns / 1e9, UTC).isoformat(timespec="milliseconds")
 
 
-def inspect(path: Path, gap_factor: float = 5.0) -> dict[str, Any]:
+def inspect(path: Path, gap_factor: float = 5.0, progress: Progress | None = None) -> dict[str, Any]:
     """The report of a recording, as a JSON-ready dict."""
-    rec = Recording(path)
+    rec = Recording(path, progress)
     schema_of: dict[str, str] = {}
     log_first: dict[str, int] = {}
     log_last: dict[str, int] = {}

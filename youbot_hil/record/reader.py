@@ -9,8 +9,9 @@ log_time order.
 from __future__ import annotations
 
 import json
+import os
 import struct
-from collections.abc import Generator, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,10 @@ from typing import Any
 from mcap.exceptions import InvalidMagic, McapError
 from mcap.records import Channel, Footer, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
+
+#: told (bytes read, file size) as a reader goes through a file, for a progress bar
+Progress = Callable[[int, int], None]
+PROGRESS_EVERY = 2000  #: records between two progress calls
 
 
 class RecordingFormatError(Exception):
@@ -43,8 +48,9 @@ class Recorded:
 class Recording:
     """One MCAP file. Iterate :meth:`messages` (or :meth:`records`) once per pass."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, progress: Progress | None = None) -> None:
         self.path = Path(path)
+        self.progress = progress
         self.truncated: str | None = None  #: why reading stopped before the end, if it did
         self.complete = False  #: the footer was read
         self.metadata: dict[str, dict[str, str]] = {}
@@ -65,14 +71,19 @@ class Recording:
             except (McapError, struct.error) as err:
                 raise RecordingFormatError(f"{self.path}: too short to be an MCAP file") from err
             yield first
+            size = os.fstat(f.fileno()).st_size
             try:
-                for record in it:
+                for n, record in enumerate(it):
                     if isinstance(record, Footer):
                         self.complete = True
+                    if self.progress is not None and n % PROGRESS_EVERY == 0:
+                        self.progress(f.tell(), size)
                     yield record
             except (McapError, struct.error, ValueError, RuntimeError) as err:
                 # a killed writer: a torn chunk, no summary; everything before it was yielded
                 self.truncated = f"ends after {f.tell()} bytes without a summary ({type(err).__name__}: {err})"
+            if self.progress is not None:
+                self.progress(size, size)
 
     def check(self) -> None:
         """Raise now (OSError, RecordingFormatError) if the file cannot be read as MCAP at all, before a

@@ -14,7 +14,7 @@ from pathlib import Path
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from youbot_hil.record.reader import Recording
+from youbot_hil.record.reader import Progress, Recording
 
 
 @dataclass(frozen=True)
@@ -29,11 +29,11 @@ class RecoverReport:
     truncated: str | None  #: where and why the source stopped, if it did
 
 
-def recover(source: Path, output: Path) -> RecoverReport:
+def recover(source: Path, output: Path, progress: Progress | None = None) -> RecoverReport:
     """Copy every readable record of source into a finished file at output."""
     if output.resolve() == source.resolve():
         raise ValueError("the output must be another file than the input")
-    rec = Recording(source)
+    rec = Recording(source, progress)
     schemas: dict[int, int] = {}
     channels: dict[int, int] = {}
     messages = 0
