@@ -7,7 +7,9 @@ daemon), plain aligned text, so every command still answers.
 from __future__ import annotations
 
 import importlib.util
-from collections.abc import Mapping, Sequence
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 HAVE_RICH = importlib.util.find_spec("rich") is not None
@@ -49,8 +51,11 @@ def print_table(title: str, data: Mapping[str, Any]) -> None:
     Console().print(t)
 
 
-def print_rows(title: str, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> None:
-    """One row per result, the given columns; a cell never truncates (it wraps)."""
+def print_rows(
+    title: str, rows: Sequence[Mapping[str, Any]], columns: Sequence[str], whole: Sequence[str] = ()
+) -> None:
+    """One row per result, the given columns; a cell never truncates (it wraps); the columns in whole
+    get the width of their longest cell first (names that should read as one piece)."""
     if not HAVE_RICH:
         print(title)
         cells = [[_fmt(r.get(c, "")) for c in columns] for r in rows]
@@ -64,7 +69,48 @@ def print_rows(title: str, rows: Sequence[Mapping[str, Any]], columns: Sequence[
 
     t = Table(title=title)
     for c in columns:
-        t.add_column(c, overflow="fold")
+        t.add_column(
+            c,
+            overflow="fold",
+            no_wrap=c in whole,
+            min_width=max([len(c)] + [len(_fmt(r.get(c, ""))) for r in rows]) if c in whole else None,
+        )
     for r in rows:
         t.add_row(*[_fmt(r.get(c, "")) for c in columns])
     Console().print(t)
+
+
+#: a recording tool shows its progress once it has run this long
+PROGRESS_AFTER_S = 2.0
+
+
+@contextmanager
+def file_progress(what: str, after_s: float = PROGRESS_AFTER_S) -> Iterator[Callable[[int, int], None] | None]:
+    """A progress callback (bytes read, file size) for a reader: a rich bar on stderr (stdout stays the
+    tool's answer), shown only on a terminal and only once the work has taken after_s; None without rich."""
+    if not HAVE_RICH:
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
+
+    console = Console(stderr=True)
+    bar = Progress(
+        TextColumn(what), BarColumn(), DownloadColumn(), TimeRemainingColumn(), console=console, transient=True
+    )
+    start = time.monotonic()
+    task: list[Any] = []
+
+    def update(done: int, total: int) -> None:
+        if not task:
+            if not console.is_terminal or time.monotonic() - start < after_s:
+                return
+            bar.start()
+            task.append(bar.add_task(what, total=total))
+        bar.update(task[0], completed=done, total=total)
+
+    try:
+        yield update
+    finally:
+        if task:
+            bar.stop()

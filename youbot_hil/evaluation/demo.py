@@ -1,7 +1,9 @@
 """``youbot-hil demo``: the whole system on this machine, running the paper's circle.
 
-It starts the emulator, the daemon and the recorder as separate processes (on vcan0 when the
-kernel has it, else on the emulator's socketcand hub on loopback), activates the robot, sends
+It starts the emulator, the recorder and the daemon as separate processes (on vcan0 when the
+kernel has it, else on the emulator's socketcand hub on loopback), the recorder before the daemon,
+so that the recording holds the bring-up, the states before ``activate`` and the command itself;
+waits until the recorder has recorded the daemon, activates the robot, sends
 the paper's circle (eq. 32) with a progress bar, and prints a summary: RMS and max error over
 the second lap, cycles, overruns, jitter, bus load, transport. It leaves the recording and a
 figure like the paper's Fig. 4 in runs/<time>/, and stops every process it started, also on
@@ -26,7 +28,7 @@ def demo(out_root: Path, duration: float = 40.0, laps: float = 2.0, progress: bo
     from youbot_hil.evaluation.fig4 import plot_fig4
     from youbot_hil.evaluation.history import history_from_mcap
 
-    run_dir = out_root / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    run_dir = out_root.resolve() / datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")  # the summary's paths absolute
     spec = CircleRun(run_dir, laps=laps, duration=duration, bus="socketcan:vcan0" if vcan_available() else None)
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task("bring-up and probe", total=duration)
