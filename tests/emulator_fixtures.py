@@ -301,8 +301,9 @@ class Rig:
 def emulator_rig(cfg: EmulatorConfig | None = None, transport: str = "virtual") -> Iterator[Rig]:
     """The emulator serving a bus in a thread, a canopen master and a raw sender on it.
 
-    transport: ``virtual`` (a fresh channel), ``socketcand`` (a hub on a free loopback port) or a
-    ``socketcan:IFACE`` spec.
+    transport: ``virtual`` (a fresh channel), ``socketcand`` (a hub on a free loopback port, the master
+    connected with the project's ``youbot_hub`` interface), ``socketcand?client=python-can`` (the same,
+    with python-can's own ``socketcand`` client) or a ``socketcan:IFACE`` spec.
 
     The master is on the bus before the emulator boots, so the log starts with the ten boot-up messages.
     """
@@ -310,10 +311,10 @@ def emulator_rig(cfg: EmulatorConfig | None = None, transport: str = "virtual") 
         spec = f"virtual:emu-test-{uuid.uuid4().hex}"
         emu_bus = open_bus(spec)
         close_emu_bus = emu_bus.shutdown
-    elif transport == "socketcand":
+    elif transport.startswith("socketcand"):
         emu_bus, close_emu_bus, hub = serve_bus("socketcand://127.0.0.1:0")
         assert hub is not None
-        spec = f"socketcand://127.0.0.1:{hub.port}"
+        spec = f"socketcand://127.0.0.1:{hub.port}{transport.removeprefix('socketcand')}"
     else:
         spec = transport
         emu_bus = open_bus(spec)

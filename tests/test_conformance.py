@@ -1,7 +1,8 @@
 """CiA 301 / CiA 402 conformance of the emulator, through an independent master written with canopen only.
 
 The emulator runs in a thread, on each transport it serves: a python-can virtual bus, the socketcand
-hub (the master a TCP client of it, as python-can's ``socketcand`` interface connects), and SocketCAN
+hub (the master a TCP client of it, through the project's ``youbot_hub`` interface and through
+python-can's own ``socketcand`` client), and SocketCAN
 vcan0 (that variant is marked ``vcan`` and runs in the vcan tier). The master is ``canopen.Network`` with
 ``RemoteNode`` and ``BaseNode402`` objects made from the EDS files (never the project's driver), and the
 rig logs every frame the master receives, with its send time. Timing is asserted only where the
@@ -42,6 +43,8 @@ from youbot_hil.protocol.messages import SimFault
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
 
 MASTER_HB_COB = 0x700 + 0x7F
+#: the hub with each python-can interface that connects to it
+HUB_CLIENTS = ("socketcand", "socketcand?client=python-can")
 SW_FAULT = 1 << 3
 
 
@@ -50,11 +53,11 @@ SW_FAULT = 1 << 3
 #: replies time out), so only the tests without cyclic traffic run there: SDO and PDO mapping. EMCY
 #: on vcan0 is covered by tests/test_vcan.py (the process topology, at 10 Hz).
 ALSO_ON_VCAN = pytest.mark.parametrize(
-    "rig", ["virtual", "socketcand", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)], indirect=True
+    "rig", ["virtual", *HUB_CLIENTS, pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)], indirect=True
 )
 
 
-@pytest.fixture(params=["virtual", "socketcand"])
+@pytest.fixture(params=["virtual", *HUB_CLIENTS])
 def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
     transport: str = request.param
     if transport.startswith("socketcan:") and not vcan_available(transport.split(":", 1)[1]):

@@ -1,7 +1,8 @@
 """The emulator served through the socketcand hub: every participant sees one bus, in one order.
 
 The emulator serves ``socketcand://127.0.0.1:0`` (a free port) as ``firmware-sim`` does
-(``firmware_sim.bus.attach.serve_bus``); two python-can ``socketcand`` clients talk to it over loopback TCP,
+(``firmware_sim.bus.attach.serve_bus``); two clients (python-can's ``socketcand`` or the project's
+``youbot_hub``) talk to it over loopback TCP,
 one as the cyclic master (NMT, SYNC, RPDOs), one as a configuration tool (SDO, its heartbeat). The
 hub's own tests (tests/test_hub.py) cover the hub alone; this is the emulator on it. The reference order
 is the hub's observer (the order frames went on the bus); each participant must have received exactly
@@ -17,6 +18,7 @@ import time
 from collections.abc import Iterator
 
 import can
+import pytest
 
 from firmware_sim.bus.attach import serve_bus
 from firmware_sim.config import load_emulator_config
@@ -92,10 +94,12 @@ def emulator_on_hub() -> Iterator[tuple[EmulatorThread, RecordingBus, int, list[
         close()
 
 
-def test_the_emulator_and_two_clients_see_one_bus_in_one_order() -> None:
+@pytest.mark.parametrize("interface", ["socketcand", "youbot_hub"])
+def test_the_emulator_and_two_clients_see_one_bus_in_one_order(interface: str) -> None:
     with emulator_on_hub() as (emulator, emu_bus, port, order):
-        master = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="can0", tcp_tune=True)
-        tool = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="can0", tcp_tune=True)
+        tune = {"tcp_tune": True} if interface == "socketcand" else {}  # youbot_hub: TCP_NODELAY by default
+        master = can.Bus(interface=interface, host="127.0.0.1", port=port, channel="can0", **tune)
+        tool = can.Bus(interface=interface, host="127.0.0.1", port=port, channel="can0", **tune)
         got: dict[str, list[Key]] = {"master": [], "tool": []}
         try:
             emulator.start()  # after both clients are on the bus: they see the boot-up messages too

@@ -1,4 +1,5 @@
-"""The socketcand hub, over real loopback TCP, with python-can's own socketcand client.
+"""The socketcand hub, over real loopback TCP, with python-can's own socketcand client and the
+project's ``youbot_hub`` interface (infra/hubcan.py): every test runs with each.
 
 No test asserts on timing: waits are liveness guards (generous deadlines on conditions that must
 become true), and order or absence is proven through the bus order itself.
@@ -26,6 +27,15 @@ pytestmark = pytest.mark.filterwarnings("error::pytest.PytestUnraisableException
 LIVENESS_S = 20.0  # how long a condition may take to become true before the test fails
 
 Key = tuple[int, bool, bytes]
+
+#: the python-can interfaces that connect to the hub; every test that opens a client runs with each
+CLIENTS = ("socketcand", "youbot_hub")
+
+
+@pytest.fixture(params=CLIENTS)
+def client_interface(request: pytest.FixtureRequest) -> str:
+    interface: str = request.param
+    return interface
 
 
 def key(msg: can.Message | None) -> Key:
@@ -67,13 +77,14 @@ def read_exactly(sock: socket.socket, expected: bytes) -> None:
 class Participants:
     """Makes clients for one hub and closes whatever a test leaves open."""
 
-    def __init__(self, hub: SocketcandHub) -> None:
+    def __init__(self, hub: SocketcandHub, interface: str = "socketcand") -> None:
         self.hub = hub
+        self.interface = interface
         self._buses: list[can.BusABC] = []
         self._socks: list[socket.socket] = []
 
     def client(self, channel: str = "can0") -> can.BusABC:
-        bus = can.Bus(interface="socketcand", host="127.0.0.1", port=self.hub.port, channel=channel)
+        bus = can.Bus(interface=self.interface, host="127.0.0.1", port=self.hub.port, channel=channel)
         self._buses.append(bus)
         return bus
 
@@ -113,8 +124,8 @@ def hub() -> Iterator[SocketcandHub]:
 
 
 @pytest.fixture
-def parts(hub: SocketcandHub) -> Iterator[Participants]:
-    p = Participants(hub)
+def parts(hub: SocketcandHub, client_interface: str) -> Iterator[Participants]:
+    p = Participants(hub, client_interface)
     yield p
     p.close()
 
@@ -295,7 +306,7 @@ def test_a_disconnecting_client_does_not_disturb_the_others(hub: SocketcandHub, 
     a = parts.client()
     b = parts.client()
     local = parts.local("nodes")
-    leaving = can.Bus(interface="socketcand", host="127.0.0.1", port=hub.port, channel="can0")
+    leaving = can.Bus(interface=parts.interface, host="127.0.0.1", port=hub.port, channel="can0")
     resetting = parts.raw()
     resetting.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
     wait_until(lambda: hub.stats().clients == 4, "four clients connected")
@@ -316,9 +327,9 @@ def test_a_disconnecting_client_does_not_disturb_the_others(hub: SocketcandHub, 
     assert hub.stats().dropped_clients == 0
 
 
-def test_a_client_that_does_not_read_is_dropped_and_the_others_continue() -> None:
+def test_a_client_that_does_not_read_is_dropped_and_the_others_continue(client_interface: str) -> None:
     with SocketcandHub(port=0, max_client_backlog_bytes=64_000) as hub:
-        p = Participants(hub)
+        p = Participants(hub, client_interface)
         try:
             stuck = p.raw(rcvbuf=4096)
             stuck.sendall(b"< echo >")  # input ends the handshake hold: frames flow to it from now on
@@ -349,14 +360,14 @@ def test_a_client_that_does_not_read_is_dropped_and_the_others_continue() -> Non
             p.close()
 
 
-def test_stop_is_clean() -> None:
+def test_stop_is_clean(client_interface: str) -> None:
     gc.collect()
     fds_before = set(os.listdir("/proc/self/fd"))
     threads_before = set(threading.enumerate())
     hub = SocketcandHub(port=0)
     hub.start()
     port = hub.port
-    p = Participants(hub)
+    p = Participants(hub, client_interface)
     client = p.client()
     local = p.local("nodes")
     half = p.raw(handshake=False)  # still in the handshake

@@ -24,7 +24,7 @@ import can
 from canopen import objectdictionary as odmod
 
 from youbot_hil.hardware.interface import Emergency, Feedback, HardwareError
-from youbot_hil.infra.canbus import open_bus
+from youbot_hil.infra.canbus import open_bus, send_batch
 from youbot_hil.protocol.canopen import EMCY_BASE, HEARTBEAT_BASE, SDO_TX_BASE, SYNC_COB, NmtState
 from youbot_hil.protocol.pdo import DRIVE_RPDOS, DRIVE_TPDOS, POSE_TPDOS, rpdo_codec, tpdo_codec
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, MASTER_NODE_ID, N_DRIVES, NODE_ORDER, POSE_NODE_ID
@@ -209,10 +209,20 @@ class CanopenFrames:
         self._send_msg(self._hb_msg, "send heartbeat")
 
     def command(self, controlword: list[int], target_ticks: list[int]) -> None:
-        """One RPDO per drive: controlword and target velocity (increments/s)."""
-        for i, (codec, msg) in enumerate(zip(self._rpdo, self._rpdo_msgs, strict=True)):
-            codec.fmt.pack_into(msg.data, 0, controlword[i], target_ticks[i])
-            self._send_msg(msg, f"send RPDO to node {codec.node_id}")
+        """One RPDO per drive: controlword and target velocity (increments/s), in one batch where the
+        bus can (the hub: one TCP write), one frame at a time elsewhere (SocketCAN: as before)."""
+        msgs = self._rpdo_msgs
+        for i, codec in enumerate(self._rpdo):
+            codec.fmt.pack_into(msgs[i].data, 0, controlword[i], target_ticks[i])
+        bus = self.bus
+        if bus is None:
+            raise HardwareError("send RPDOs: bus not open")
+        try:
+            with self._send_lock:
+                send_batch(bus, msgs)
+        except (can.CanError, OSError) as err:
+            raise classify(err, "send RPDOs") from err
+        self.frames_tx += len(msgs)
 
     # ------------------------------------------------------------------ receive
 

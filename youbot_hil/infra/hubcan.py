@@ -1,0 +1,198 @@
+"""A python-can interface for the emulator's socketcand hub: ``can.Bus(interface="youbot_hub", ...)``.
+
+Registered through python-can's own plugin entry point (group ``can.interface`` in pyproject.toml),
+so a bus is still opened by configuration (infra/canbus.py) and everything above sees a can.BusABC.
+It speaks the socketcand raw-mode protocol like python-can's ``socketcand`` client, and differs where
+that client costs the daemon its CPU on loopback:
+
+- receive: one ``recv`` of up to 64 KiB takes every frame the hub wrote (python-can's reads 1024 bytes
+  and re-scans a str buffer per frame); a read is tried before waiting, so a burst costs no ``select``;
+- send: :meth:`send_batch` puts a cycle's frames in one TCP write (python-can's sends one write per
+  frame); :meth:`send` is one write, as before;
+- TCP_NODELAY is on by default (``nodelay=False`` turns it off, for the bus-path bench).
+
+Only classic CAN data frames; a frame line it cannot parse is dropped and counted (``bad_lines``).
+"""
+
+from __future__ import annotations
+
+import binascii
+import errno
+import select
+import socket
+from collections import deque
+from collections.abc import Iterable
+from typing import Any, Final
+
+import can
+
+_RECV: Final = 65536
+_MAX_PENDING: Final = 4096  #: bytes of an unterminated message kept before the buffer is dropped
+_SEND_STD: Final = "< send %03X %X %s >"
+_SEND_EXT: Final = "< send %08X %X %s >"
+
+
+class HubBus(can.BusABC):
+    """One TCP connection to a socketcand server (the emulator's hub), in raw mode."""
+
+    def __init__(
+        self,
+        channel: str = "can0",
+        host: str = "127.0.0.1",
+        port: int = 29536,
+        nodelay: bool = True,
+        connect_timeout: float = 1.0,
+        can_filters: can.typechecking.CanFilters | None = None,
+        **kwargs: Any,
+    ) -> None:
+        self.channel = channel
+        self.channel_info = f"youbot_hub {channel}@{host}:{port}"
+        self.bad_lines = 0
+        self._rx: deque[can.Message] = deque()
+        self._buf = b""
+        self._sock = socket.create_connection((host, port), timeout=connect_timeout)
+        try:
+            self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1 if nodelay else 0)
+            self._handshake(channel, connect_timeout)
+        except BaseException:
+            self._sock.close()
+            raise
+        self._sock.settimeout(None)
+        self._fd = self._sock.fileno()
+        self._poll = select.poll()
+        self._poll.register(self._fd, select.POLLIN)
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+
+    # ------------------------------------------------------------------ handshake
+
+    def _expect(self, want: bytes) -> None:
+        """Read up to the next ``< ... >`` and require it to be ``want``; the rest stays buffered."""
+        while (end := self._buf.find(b">")) < 0:
+            chunk = self._sock.recv(_RECV)
+            if not chunk:
+                raise can.CanInitializationError(f"{self.channel_info}: closed during the handshake")
+            self._buf += chunk
+        got, self._buf = self._buf[: end + 1].strip(), self._buf[end + 1 :]
+        if got != want:
+            raise can.CanInitializationError(f"{self.channel_info}: expected {want!r}, got {got!r}")
+
+    def _handshake(self, channel: str, timeout: float) -> None:
+        self._sock.settimeout(timeout)
+        self._expect(b"< hi >")
+        self._sock.sendall(f"< open {channel} >".encode("ascii"))
+        self._expect(b"< ok >")
+        self._sock.sendall(b"< rawmode >")
+        self._expect(b"< ok >")  # frames that came with it stay in the buffer
+
+    # ------------------------------------------------------------------ receive
+
+    def _parse(self, data: bytes) -> None:
+        buf = self._buf + data if self._buf else data
+        rx = self._rx
+        channel = self.channel
+        pos = 0
+        while True:
+            start = buf.find(b"<", pos)
+            if start < 0:
+                pos = len(buf)
+                break
+            end = buf.find(b">", start)
+            if end < 0:
+                pos = start
+                break
+            pos = end + 1
+            parts = buf[start + 1 : end].split()
+            if len(parts) >= 3 and parts[0] == b"frame":
+                try:
+                    ident = parts[1]
+                    msg = can.Message(
+                        timestamp=float(parts[2]),
+                        arbitration_id=int(ident, 16),
+                        is_extended_id=len(ident) != 3,
+                        data=binascii.unhexlify(parts[3]) if len(parts) > 3 else b"",
+                        is_rx=True,
+                        channel=channel,
+                    )
+                except (ValueError, binascii.Error):
+                    self.bad_lines += 1
+                    continue
+                rx.append(msg)
+            elif not parts or parts[0] != b"echo":
+                self.bad_lines += 1
+        rest = buf[pos:]
+        if len(rest) > _MAX_PENDING:
+            self.bad_lines += 1
+            rest = b""
+        self._buf = rest
+
+    def _read(self, flags: int) -> bool:
+        """One recv; True if it got bytes, False if none were there (non-blocking)."""
+        try:
+            data = self._sock.recv(_RECV, flags)
+        except BlockingIOError:
+            return False
+        except OSError as err:
+            if err.errno == errno.EAGAIN:
+                return False
+            raise can.CanOperationError(f"{self.channel_info}: receive failed: {err}") from err
+        if not data:
+            raise can.CanOperationError(f"{self.channel_info}: the hub closed the connection") from (
+                ConnectionResetError(errno.ECONNRESET, "closed by the hub")
+            )
+        self._parse(data)
+        return True
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        rx = self._rx
+        if rx:
+            return rx.popleft(), False
+        if self._is_shutdown:
+            raise can.CanOperationError(f"{self.channel_info} is shut down")
+        # a burst already in the socket costs no poll
+        if self._read(socket.MSG_DONTWAIT) and rx:
+            return rx.popleft(), False
+        if timeout is not None and timeout <= 0.0:
+            return None, False
+        try:
+            ready = self._poll.poll(None if timeout is None else timeout * 1000.0)
+        except OSError as err:
+            raise can.CanOperationError(f"{self.channel_info}: receive failed: {err}") from err
+        if ready and self._read(socket.MSG_DONTWAIT) and rx:
+            return rx.popleft(), False
+        return None, False
+
+    # ------------------------------------------------------------------ send
+
+    @staticmethod
+    def _line(msg: can.Message) -> str:
+        if msg.is_fd or msg.is_remote_frame or msg.is_error_frame:
+            raise can.CanOperationError("the socketcand hub carries only classic CAN data frames")
+        data = msg.data
+        return (_SEND_EXT if msg.is_extended_id else _SEND_STD) % (
+            msg.arbitration_id,
+            len(data),
+            " ".join(["%x" % b for b in data]),  # noqa: UP031 (the fastest spelling)
+        )
+
+    def _write(self, text: str) -> None:
+        try:
+            self._sock.sendall(text.encode("ascii"))
+        except OSError as err:
+            raise can.CanOperationError(f"{self.channel_info}: send failed: {err}") from err
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """One frame, one TCP write (``timeout`` is ignored, as python-can's socketcand client does)."""
+        self._write(self._line(msg))
+
+    def send_batch(self, msgs: Iterable[can.Message]) -> None:
+        """Several frames in one TCP write, in order (the hub puts them on the bus one after another)."""
+        self._write("".join([self._line(m) for m in msgs]))
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        self._sock.close()
