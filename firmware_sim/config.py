@@ -7,6 +7,7 @@ Loaded from TOML like the daemon's (``deploy/etc/firmware-sim.toml`` on a bench)
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field
 
@@ -35,8 +36,18 @@ class EmulatorConfig(Section):
     physics_hz: float = Field(1000.0, ge=100.0, le=20_000.0, description="physics step rate, independent of SYNC")
     space_replies: bool = Field(False, description="release replies one frame time apart, as a real bus would")
     handshake_quiet_s: float = Field(0.1, ge=0.0, le=5.0, description="socketcand hub: quiet time after rawmode")
+    hub_flush: Literal["sender", "io_thread"] = Field(
+        "sender",
+        description="socketcand hub: the emulator's frames written to the clients by the emulator's thread "
+        "(one write per burst) or handed to the hub's I/O thread (a wake-up per burst; the old way)",
+    )
     encoder_fault_delay_s: float = Field(0.05, gt=0.0, description="a stuck encoder under motion faults after this")
-    truth_decimation: int = Field(1, ge=1, le=100_000, description="ground truth every N SYNCs")
+    truth_decimation: int = Field(
+        5,
+        ge=1,
+        le=100_000,
+        description="ground truth every N SYNCs (5: 40 Hz at 200 Hz; 1 for a sample per cycle)",
+    )
     plant: PlantParams = PlantParams()
     pose: PoseSensorConfig = PoseSensorConfig()
     zenoh: ZenohConfig = ZenohConfig(listen=["tcp/127.0.0.1:7448"])

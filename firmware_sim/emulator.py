@@ -32,6 +32,7 @@ from firmware_sim.nodes.pose_sensor import PoseSensorNode
 from firmware_sim.nodes.slave import SlaveNode
 from firmware_sim.world.kinematics import YoubotKinematics
 from firmware_sim.world.plant import Plant
+from youbot_hil.infra.canbus import send_batch
 from youbot_hil.protocol.canopen import HEARTBEAT_BASE, NMT_COB, SDO_RX_BASE, SYNC_COB, SendOnlyNetwork
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
 
@@ -324,18 +325,25 @@ class Emulator:
         heapq.heappush(self._out, (release, self._seq, cob_id, data))
 
     def _flush(self, now: float) -> None:
+        """Release the due replies, all in one batch (the hub: one write per client; SocketCAN and the
+        virtual bus: one frame at a time, as before). A failed send costs the frames not yet sent."""
         out = self._out
+        if not out or out[0][0] > now:
+            return
+        msgs = []
         while out and out[0][0] <= now:
             _, _, cob, data = heapq.heappop(out)
-            try:
-                self.bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
-            except can.CanError as err:
-                self.stats.tx_errors += 1
-                if self.stats.tx_errors % 1000 == 1:
-                    log.error("bus send failed", error=str(err), errors=self.stats.tx_errors)
-                continue
-            self.stats.frames_tx += 1
-            self.meter.add(now, len(data))
+            msgs.append(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+        try:
+            send_batch(self.bus, msgs)
+        except can.CanError as err:
+            self.stats.tx_errors += 1
+            if self.stats.tx_errors % 1000 == 1:
+                log.error("bus send failed", error=str(err), errors=self.stats.tx_errors)
+            return
+        self.stats.frames_tx += len(msgs)
+        for m in msgs:
+            self.meter.add(now, len(m.data))
 
     # ------------------------------------------------------------------ ground truth and events
 

@@ -38,7 +38,7 @@ def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
         for w in warnings:
             log.warning("realtime", detail=w)
     try:
-        bus, close_bus, hub = serve_bus(cfg.can.bus, cfg.handshake_quiet_s)
+        bus, close_bus, hub = serve_bus(cfg.can.bus, cfg.handshake_quiet_s, cfg.hub_flush == "sender")
     except (can.CanError, OSError, ValueError) as err:
         if session is not None:
             session.close()

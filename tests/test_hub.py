@@ -115,10 +115,10 @@ class Participants:
             sock.close()
 
 
-@pytest.fixture
-def hub() -> Iterator[SocketcandHub]:
+@pytest.fixture(params=[True, False], ids=["sender-flush", "io-thread-flush"])
+def hub(request: pytest.FixtureRequest) -> Iterator[SocketcandHub]:
     threads_before = set(threading.enumerate())
-    with SocketcandHub(port=0) as h:
+    with SocketcandHub(port=0, flush_in_sender=request.param) as h:
         yield h
     assert set(threading.enumerate()) <= threads_before
 

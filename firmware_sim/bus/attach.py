@@ -13,13 +13,15 @@ from firmware_sim.bus.hub import SocketcandHub
 from youbot_hil.infra.canbus import open_bus, parse_bus_spec
 
 
-def serve_bus(spec: str, handshake_quiet_s: float = 0.1) -> tuple[can.BusABC, Callable[[], None], SocketcandHub | None]:
+def serve_bus(
+    spec: str, handshake_quiet_s: float = 0.1, flush_in_sender: bool = True
+) -> tuple[can.BusABC, Callable[[], None], SocketcandHub | None]:
     """(bus for the nodes, a function that closes everything, the hub if one was started)."""
     s = parse_bus_spec(spec)
     if s.kind != "socketcand":
         bus = open_bus(s)
         return bus, bus.shutdown, None
-    hub = SocketcandHub(s.host, s.port, handshake_quiet_s=handshake_quiet_s)
+    hub = SocketcandHub(s.host, s.port, handshake_quiet_s=handshake_quiet_s, flush_in_sender=flush_in_sender)
     hub.start()
     bus = hub.attach("emulator")
 

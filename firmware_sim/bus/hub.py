@@ -18,7 +18,7 @@ import selectors
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from types import TracebackType
 from typing import Final, Self
 
@@ -119,6 +119,11 @@ class SocketcandHub:
 
     ``max_client_backlog_bytes``: the frames queued in the hub for one client (beyond what the kernel
     buffers hold); a client whose backlog passes it is disconnected, so it never blocks the bus.
+
+    ``flush_in_sender``: a local participant's frames are written to the clients' sockets by the sending
+    thread itself, right after they are on the bus (non-blocking; what a socket does not take is left
+    to the I/O thread). Off, the sender wakes the I/O thread, which writes them: one more thread
+    wake-up per burst, and a burst can leave in several writes while the sender is still adding to it.
     """
 
     def __init__(
@@ -128,9 +133,13 @@ class SocketcandHub:
         *,
         handshake_quiet_s: float = 0.1,
         max_client_backlog_bytes: int = 4_000_000,
+        flush_in_sender: bool = True,
     ) -> None:
         self.host = host
         self.port = port
+        self._flush_in_sender = flush_in_sender
+        self._locals_pending = False  # a frame was delivered to a local participant, not yet woken
+        self._io_needed = False  # the I/O thread has work a sender cannot do (close a dropped client)
         self._quiet_s = handshake_quiet_s
         self._max_backlog = max_client_backlog_bytes
         # _lock serialises the bus: every frame is dispatched to all participants under it, which gives
@@ -282,6 +291,7 @@ class SocketcandHub:
             for bus in self._locals:
                 if bus is not source:
                     bus.deliver(msg)
+                    self._locals_pending = True
             for observer in self._observers:
                 try:
                     observer(msg)
@@ -289,21 +299,60 @@ class SocketcandHub:
                     _log.exception("hub observer failed", observer=repr(observer))
         return queued
 
-    def _send_local(self, bus: HubBus, msg: can.Message) -> None:
-        if msg.is_fd or msg.is_remote_frame or msg.is_error_frame:
-            raise can.CanOperationError("socketcand hub carries only classic CAN data frames")
-        arb_id: int = msg.arbitration_id
-        is_ext: bool = msg.is_extended_id
-        if not 0 <= arb_id <= (EXT_ID_MAX if is_ext else STD_ID_MAX):
-            raise can.CanOperationError(f"CAN id {arb_id:#x} out of range")
-        data = bytes(msg.data)
-        if len(data) > MAX_DATA:
-            raise can.CanOperationError(f"{len(data)} data bytes, at most {MAX_DATA}")
+    def _send_local(self, bus: HubBus, msgs: Sequence[can.Message]) -> None:
+        frames = []
+        for msg in msgs:
+            if msg.is_fd or msg.is_remote_frame or msg.is_error_frame:
+                raise can.CanOperationError("socketcand hub carries only classic CAN data frames")
+            arb_id: int = msg.arbitration_id
+            is_ext: bool = msg.is_extended_id
+            if not 0 <= arb_id <= (EXT_ID_MAX if is_ext else STD_ID_MAX):
+                raise can.CanOperationError(f"CAN id {arb_id:#x} out of range")
+            data = bytes(msg.data)
+            if len(data) > MAX_DATA:
+                raise can.CanOperationError(f"{len(data)} data bytes, at most {MAX_DATA}")
+            frames.append((arb_id, is_ext, data))
         with self._lock:
             if bus not in self._locals:
                 raise can.CanOperationError(f"hub participant {bus.channel_info!r} is detached")
-            if self._dispatch_locked(arb_id, is_ext, data, bus):
+            queued = False
+            for arb_id, is_ext, data in frames:
+                queued |= self._dispatch_locked(arb_id, is_ext, data, bus)
+            self._wake_locals_locked()
+            rest = queued and (not self._flush_in_sender or self._write_locked())
+            if rest or self._io_needed:  # frames left to write, or a dropped client to close
+                self._io_needed = False
                 self._wake()
+
+    def _wake_locals_locked(self) -> None:
+        if self._locals_pending:
+            self._locals_pending = False
+            for b in self._locals:
+                b.wake()
+
+    def _write_locked(self) -> bool:
+        """The sender's flush: write each raw-mode client's frames now; True if the I/O thread must finish."""
+        rest = False
+        for client in self._receivers:
+            if not client.outbuf:
+                continue
+            if client.close_reason is not None or not client.writable or client.ctrl or client.quiet_until:
+                rest = True
+                continue
+            try:
+                sent = client.sock.send(client.outbuf)
+            except BlockingIOError:
+                sent = 0
+            except OSError as exc:
+                client.close_reason = f"send failed: {exc}"
+                rest = True
+                continue
+            self._bytes_out += sent
+            del client.outbuf[:sent]
+            if client.outbuf:  # the socket is full: the I/O thread waits until it is writable
+                client.writable = False
+                rest = True
+        return rest
 
     def _detach(self, bus: HubBus) -> None:
         with self._lock:
@@ -313,6 +362,7 @@ class SocketcandHub:
         """Take a client off the bus now; the I/O thread closes it. Caller holds ``_lock``."""
         client.close_reason = reason
         client.dropped = True
+        self._io_needed = True  # the I/O thread closes it
         self._receivers = tuple(c for c in self._receivers if c is not client)
 
     def _wake(self) -> None:
@@ -352,6 +402,9 @@ class SocketcandHub:
                             except Exception as exc:  # a bug must cost one client, never the bus
                                 _log.exception("hub client handler failed", peer=client.peer)
                                 client.close_reason = f"internal error: {exc!r}"
+                if self._locals_pending:  # one wake-up for all the frames of this turn's reads
+                    with self._lock:
+                        self._wake_locals_locked()
                 self._flush(selector)
         except Exception:
             _log.exception("hub I/O thread failed")

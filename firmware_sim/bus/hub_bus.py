@@ -6,12 +6,13 @@ reach every client, in one global order, without a socket of their own.
 
 from __future__ import annotations
 
-import queue
-from collections.abc import Callable
+import threading
+from collections import deque
+from collections.abc import Callable, Sequence
 
 import can
 
-Send = Callable[["HubBus", can.Message], None]
+Send = Callable[["HubBus", Sequence[can.Message]], None]
 Detach = Callable[["HubBus"], None]
 
 
@@ -26,9 +27,11 @@ class HubBus(can.BusABC):
     def __init__(self, send: Send, detach: Detach, channel_info: str, name: str) -> None:
         self._send = send
         self._detach = detach
-        # queue.Queue, not SimpleQueue: in CPython 3.11 SimpleQueue.get(timeout=...) can block for
-        # ever when a signal lands near the end of its timeout, and firmware-sim stops on SIGTERM
-        self._queue: queue.Queue[can.Message | None] = queue.Queue()
+        # a deque and a condition, not queue.Queue: the hub appends a whole read's frames and wakes a
+        # waiting reader once (wake), and a reader with frames queued takes them without a lock
+        self._queue: deque[can.Message | None] = deque()
+        self._cv = threading.Condition(threading.Lock())
+        self._waiting = False
         self.channel_info = channel_info
         super().__init__(channel=name)
 
@@ -36,31 +39,54 @@ class HubBus(can.BusABC):
         """Put ``msg`` on the bus (``timeout`` is ignored: sending never blocks on a slow reader)."""
         if self._is_shutdown:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
-        self._send(self, msg)
+        self._send(self, (msg,))
+
+    def send_batch(self, msgs: Sequence[can.Message]) -> None:
+        """Put ``msgs`` on the bus one after another, in one turn of the hub (one write per client)."""
+        if self._is_shutdown:
+            raise can.CanOperationError(f"{self.channel_info} is shut down")
+        if msgs:
+            self._send(self, msgs)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self._is_shutdown:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
+        q = self._queue
+        if not q and (timeout is None or timeout > 0.0):
+            with self._cv:
+                # set before the check: a deliverer that appends after it sees _waiting and notifies
+                self._waiting = True
+                if not q:
+                    self._cv.wait(timeout)
+                self._waiting = False
         try:
-            msg = self._queue.get(timeout=timeout)
-        except queue.Empty:
+            msg = q.popleft()
+        except IndexError:  # empty (or another reader took the last one)
             return None, False
         if msg is None:  # detached: keep the marker for later calls
-            self._queue.put(None)
+            q.appendleft(None)
             raise can.CanOperationError(f"{self.channel_info} is detached from the hub")
         return msg, False
 
     def deliver(self, msg: can.Message) -> None:
-        """A frame another participant put on the bus."""
-        self._queue.put(msg)
+        """A frame another participant put on the bus; the hub calls :meth:`wake` after a batch."""
+        self._queue.append(msg)
+
+    def wake(self) -> None:
+        """Wake a reader waiting in recv (after one or more deliver calls)."""
+        if self._waiting:
+            with self._cv:
+                self._cv.notify()
 
     def detached_by_hub(self) -> None:
         """The hub stopped: every later receive fails."""
-        self._queue.put(None)
+        self._queue.append(None)
+        self.wake()
 
     def shutdown(self) -> None:
         if self._is_shutdown:
             return
         super().shutdown()
         self._detach(self)
-        self._queue.put(None)
+        self._queue.append(None)
+        self.wake()

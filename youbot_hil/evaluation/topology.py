@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from youbot_hil.infra.canbus import parse_bus_spec
+
 #: the commands, as this interpreter runs them: wherever pip put the scripts (a venv, --user, a
 #: system prefix), ``python -m`` finds the same installation
 YOUBOT_HIL = [sys.executable, "-m", "youbot_hil.cli.main"]
@@ -215,14 +217,14 @@ class Topology:
         """Start the emulator; with the hub, wait until it accepts connections."""
         self.sim = self.spawn("sim", [*FIRMWARE_SIM, "--config", str(self.sim_config())])
         assert self.bus is not None
-        if self.bus.startswith("socketcand://"):
-            host, port = self.bus.removeprefix("socketcand://").rsplit(":", 1)
+        spec = parse_bus_spec(self.bus)
+        if spec.kind == "socketcand":
 
             def listening() -> bool:
                 if not self.sim or not self.sim.alive():
                     raise RuntimeError(f"firmware-sim exited:\n{self.sim.text() if self.sim else ''}")
                 try:
-                    with socket.create_connection((host, int(port)), timeout=0.2):
+                    with socket.create_connection((spec.host, spec.port), timeout=0.2):
                         return True
                 except OSError:
                     return False
