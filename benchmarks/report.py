@@ -176,6 +176,49 @@ def _alloc(out: list[str], results: Path) -> None:
     )
 
 
+#: issue 15's goals per process at 200 Hz on the hub, percent of a core
+CPU_GOALS = {"daemon": 10.0, "sim": 12.0, "record": 10.0}
+
+
+def _bus_path(out: list[str], results: Path) -> None:
+    """The bus path's CPU per cycle, each variant against the baseline of the same round."""
+    r = _section(out, results, "bus_path", "The bus path's CPU: daemon, emulator, recorder per cycle")
+    if not r:
+        return
+    rows = []
+    for name, v in r["variants"].items():
+        row: dict[str, Any] = {"variant": name, "what": v["what"]}
+        for p in ("daemon", "sim", "record"):
+            c = v[p]
+            row[f"{p}_us"] = c["us_per_cycle_median"]
+            row[f"{p}_pct"] = c["cpu_pct_median"]
+            row[f"{p}_ratio"] = c["ratio_median"]
+        rows.append(row)
+    cols = [("variant", "variant"), ("what", "what")]
+    for p, t in (("daemon", "daemon"), ("sim", "emulator"), ("record", "recorder")):
+        cols += [(f"{p}_us", f"{t} us/cycle"), (f"{p}_pct", "% core"), (f"{p}_ratio", "ratio")]
+    out.append(
+        f"{r['rounds']} rounds of {r['seconds']:g} s at {r['rate_hz']:g} Hz, every variant a fresh stack (emulator "
+        "serving the hub, the daemon tracking the circle, the recorder) once per round in rotated order; CPU from "
+        "/proc per control cycle the loop ran; medians over the rounds, the ratio is the median of each round's "
+        "value over that round's baseline.\n"
+    )
+    out.append(_table(rows, cols, 2))
+    if "control_detected" in r:
+        out.append(
+            f"\nThe control variant (known extra work) slower than the baseline in every round: "
+            f"**{_f(r['control_detected'])}**."
+        )
+    after = r["variants"].get("after")
+    if after:
+        goals = ", ".join(
+            f"{p} {_f(after[p]['cpu_pct_median'], 1)} % (goal <= {g:g} %)"
+            for p, g in CPU_GOALS.items()
+            if after[p]["cpu_pct_median"] is not None
+        )
+        out.append(f" With everything new (`after`): {goals}; on a machine shared with other work.\n")
+
+
 def _hostile(out: list[str], results: Path) -> None:
     """The hostile-sender runs, quiet and attacked, and their goals (issue 11)."""
     r = _section(out, results, "hostile", "A hostile sender against the active robot")
@@ -338,6 +381,7 @@ def generate(results: Path, docs: Path) -> Path:
     r = _section(out, results, "firmware_sim", None)
     if r:
         out.append(_flat_table(r))
+    _bus_path(out, results)
     r = _section(out, results, "zenoh", "Setpoint to bus, and telemetry loss (Zenoh)")
     if r:
         out.append(_table([r], ZENOH_COLS))
@@ -362,6 +406,7 @@ def generate(results: Path, docs: Path) -> Path:
                     ("rate_hz", "Hz"),
                     ("worst_ratio_p50", "worst ratio p50"),
                     ("worst_ratio_p99", "worst ratio p99"),
+                    ("cpu_pct_total", "CPU total %"),
                     ("holds", "goal holds"),
                 ],
             )

@@ -24,8 +24,8 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from benchmarks import accuracy, alloc, report, scale
-from youbot_hil.bench import hostile, loop, step, zenoh_latency
+from benchmarks import accuracy, alloc, bus_path, report
+from youbot_hil.bench import hostile, loop, scale, step, zenoh_latency
 from youbot_hil.bench import record as record_bench
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -83,16 +83,17 @@ def _loop_matrix(quick: bool) -> dict[str, Any]:
 
 
 def _scale(quick: bool) -> dict[str, Any]:
+    """The most robots that hold the jitter goal, searched upwards at each rate (scale.search)."""
     if quick:
-        return {"runs": [scale.run(1, 200.0, 10.0), scale.run(2, 200.0, 10.0)]}
-    # every count at both rates: one noisy run must not end the search (a VM stall can break the
-    # p99 of a single robot), so "fits" is the most robots of a run that held
-    runs = [scale.run(n, rate, 30.0) for rate in (100.0, 200.0) for n in (1, 2, 3, 4)]
-    fits = {
-        str(rate): max((r["robots"] for r in runs if r["rate_hz"] == rate and r["holds"]), default=0)
-        for rate in (100.0, 200.0)
+        runs = [scale.run(1, 200.0, 10.0), scale.run(2, 200.0, 10.0)]
+        return {"runs": runs, "fits": {"200.0": max((r["robots"] for r in runs if r["goal_holds"]), default=0)}}
+    # from the issue's goal (6 at 200 Hz, 8 at 100 Hz), up while it holds or down until it does
+    searches = [scale.search(rate, 30.0, start=n, most=10) for rate, n in ((200.0, 6), (100.0, 8))]
+    return {
+        "runs": [r for s in searches for r in s["runs"]],
+        "fits": {str(s["rate_hz"]): s["highest_robots_that_hold"] for s in searches},
+        "goal": {"200.0": 6, "100.0": 8},
     }
-    return {"runs": runs, "fits": fits}
 
 
 def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
@@ -106,6 +107,7 @@ def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
         ("zenoh", lambda: zenoh_latency.run(n=60 if quick else 300, interval_s=0.05)),
         ("record", lambda: record_bench.run(seconds=14.0 if quick else 60.0)),
         ("firmware_sim", lambda: _firmware_sim_bench(8.0 if quick else 30.0)),
+        ("bus_path", lambda: bus_path.run(rounds=2 if quick else 5, seconds=6.0 if quick else 15.0)),
         ("scale", lambda: _scale(quick)),
         ("hostile", lambda: hostile.run(seconds=10.0 if quick else 60.0)),
     ]

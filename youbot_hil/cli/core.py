@@ -57,12 +57,22 @@ def _bench(args: argparse.Namespace) -> int:
         from youbot_hil.bench import hostile
 
         result = hostile.run(seconds=args.seconds)
+    elif args.what == "scale":
+        from youbot_hil.bench import scale
+
+        result = scale.run(args.robots, args.rate, args.seconds)
     else:
         from youbot_hil.bench import record
 
         result = record.run(seconds=args.seconds)
     if args.json:
         print(json.dumps(result))
+    elif args.what == "scale":
+        from youbot_hil.cli.report import print_rows, print_table
+
+        rows = [{"robot": k, **v} for k, v in result["per_robot"].items()]
+        print_rows("per robot: jitter against the floor", rows, ["robot", "ratio_p50", "ratio_p99", "holds"])
+        print_table(f"{args.robots} robots at {args.rate:g} Hz", {k: v for k, v in result.items() if k != "per_robot"})
     else:
         from youbot_hil.cli.report import print_table
 
@@ -94,13 +104,14 @@ def register(sub: Any) -> None:
     sch.set_defaults(func=_schema)
 
     b = sub.add_parser("bench", help="benchmarks against a baseline measured in the same run")
-    b.add_argument("what", choices=["step", "loop", "zenoh", "record", "hostile"])
+    b.add_argument("what", choices=["step", "loop", "zenoh", "record", "hostile", "scale"])
     b.add_argument("--json", action="store_true")
     b.add_argument("--steps", type=int, default=20_000, help="step: controller steps")
-    b.add_argument("--rate", type=float, default=200.0, help="loop, zenoh: control rate (Hz)")
-    b.add_argument("--seconds", type=float, default=60.0, help="loop, record, hostile: duration")
+    b.add_argument("--rate", type=float, default=200.0, help="loop, zenoh, scale: control rate (Hz)")
+    b.add_argument("--seconds", type=float, default=60.0, help="loop, record, hostile, scale: duration")
     b.add_argument("--fifo", action="store_true", help="loop: SCHED_FIFO for the daemon and the floor")
     b.add_argument("--no-recorder", action="store_true", help="loop: without the recorder")
     b.add_argument("--can", default=None, help="loop: bus (default: the emulator's socketcand hub)")
     b.add_argument("--setpoints", type=int, default=200, help="zenoh: setpoints to time")
+    b.add_argument("--robots", type=int, default=2, help="scale: robots (emulator + daemon each) on one router")
     b.set_defaults(func=_bench)

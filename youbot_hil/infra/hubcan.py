@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import binascii
 import errno
+import re
 import select
 import socket
 from collections import deque
@@ -28,6 +29,8 @@ import can
 
 _RECV: Final = 65536
 _MAX_PENDING: Final = 4096  #: bytes of an unterminated message kept before the buffer is dropped
+#: ``< frame ID SECONDS.USECONDS DATAHEX >`` as the hub writes it (hex data of an even length, maybe empty)
+_FRAME: Final = re.compile(rb"< frame ([0-9A-Fa-f]{1,8}) ([0-9]+\.[0-9]+) ((?:[0-9A-Fa-f]{2}){0,8}) ?>")
 _SEND_STD: Final = "< send %03X %X %s >"
 _SEND_EXT: Final = "< send %08X %X %s >"
 
@@ -88,38 +91,27 @@ class HubBus(can.BusABC):
 
     def _parse(self, data: bytes) -> None:
         buf = self._buf + data if self._buf else data
+        end = buf.rfind(b">") + 1  # complete messages end here; the rest waits for the next read
         rx = self._rx
         channel = self.channel
-        pos = 0
-        while True:
-            start = buf.find(b"<", pos)
-            if start < 0:
-                pos = len(buf)
-                break
-            end = buf.find(b">", start)
-            if end < 0:
-                pos = start
-                break
-            pos = end + 1
-            parts = buf[start + 1 : end].split()
-            if len(parts) >= 3 and parts[0] == b"frame":
-                try:
-                    ident = parts[1]
-                    msg = can.Message(
-                        timestamp=float(parts[2]),
-                        arbitration_id=int(ident, 16),
-                        is_extended_id=len(ident) != 3,
-                        data=binascii.unhexlify(parts[3]) if len(parts) > 3 else b"",
-                        is_rx=True,
-                        channel=channel,
-                    )
-                except (ValueError, binascii.Error):
-                    self.bad_lines += 1
-                    continue
-                rx.append(msg)
-            elif not parts or parts[0] != b"echo":
-                self.bad_lines += 1
-        rest = buf[pos:]
+        Message = can.Message
+        unhex = binascii.unhexlify
+        n = 0
+        for m in _FRAME.finditer(buf, 0, end):
+            ident = m[1]
+            rx.append(
+                Message(
+                    timestamp=float(m[2]),
+                    arbitration_id=int(ident, 16),
+                    is_extended_id=len(ident) != 3,
+                    data=unhex(m[3]),
+                    channel=channel,
+                )
+            )
+            n += 1
+        if n != buf.count(b"<", 0, end):  # something that is not a frame: an echo reply, or garbage
+            self.bad_lines += buf.count(b"<", 0, end) - n - buf.count(b"< echo >", 0, end)
+        rest = buf[end:]
         if len(rest) > _MAX_PENDING:
             self.bad_lines += 1
             rest = b""
@@ -141,6 +133,12 @@ class HubBus(can.BusABC):
             )
         self._parse(data)
         return True
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """A frame already read comes without BusABC.recv's bookkeeping (when no filters are set)."""
+        if self._rx and self._filters is None:
+            return self._rx.popleft()
+        return super().recv(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         rx = self._rx
