@@ -38,6 +38,7 @@ from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE
 
 log = structlog.get_logger("firmware_sim.emulator")
 TruthSink = Callable[[bytes], None]
+BURST_S = 0.0002  #: frames received within this of the last catch-up are handled without another
 EventSink = Callable[[str, str, dict[str, Any]], None]
 
 
@@ -215,7 +216,10 @@ class Emulator:
             return
         while msg is not None:
             now = self.clock()
-            self._advance(now)
+            # the frames of one burst (a cycle's RPDOs come in one read) share one catch-up: physics steps
+            # are 1 ms apart anyway, and a node timer is kept to within BURST_S
+            if now - self.now >= BURST_S:
+                self._advance(now)
             self._on_frame(msg, now)
             try:
                 msg = self.bus.recv(timeout=0.0)

@@ -48,6 +48,16 @@ class HubBus(can.BusABC):
         if msgs:
             self._send(self, msgs)
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """A queued frame comes without BusABC.recv's bookkeeping (when no filters are set)."""
+        q = self._queue
+        if q and q[0] is not None and self._filters is None and not self._is_shutdown:
+            try:
+                return q.popleft()
+            except IndexError:
+                pass
+        return super().recv(timeout)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self._is_shutdown:
             raise can.CanOperationError(f"{self.channel_info} is shut down")

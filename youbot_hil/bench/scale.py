@@ -46,6 +46,14 @@ def _router(tmp: Path) -> tuple[subprocess.Popen[bytes], str]:
 GOAL_RATIO = 1.5  #: per robot, p50 and p99 jitter against the floor's
 
 
+def _inactive(c: ToolClient) -> bool:
+    """Inactive; a robot that faulted before it was activated (a heartbeat late on a loaded machine) is reset."""
+    state = c.status_field("lifecycle")
+    if state == "fault":
+        c.command("reset")
+    return bool(state == "inactive")
+
+
 def run(n: int, rate: float, seconds: float, query: str = "", sim: dict[str, Any] | None = None) -> dict[str, Any]:
     """n robots at rate for seconds; per robot jitter, against one floor. ``query``: the socketcand spec's
     options for the daemons (``?client=python-can``: python-can's client); ``sim``: emulator settings."""
@@ -76,7 +84,7 @@ def run(n: int, rate: float, seconds: float, query: str = "", sim: dict[str, Any
             for i in range(n):
                 robot = f"r{i + 1}"
                 with ToolClient(robot, [ep], timeout_s=5.0) as c:
-                    wait_until(lambda: c.status_field("lifecycle") == "inactive", 60, f"{robot} inactive")
+                    wait_until(lambda: _inactive(c), 60, f"{robot} inactive")
                     c.command("activate")
                     c.setpoint({"kind": "circle", "laps": 100, "duration": 4000})
             time.sleep(5.0)  # the probes
