@@ -130,10 +130,15 @@ def run(
     for r in range(rounds):
         order = variants[r % len(variants) :] + variants[: r % len(variants)]
         for v in order:
-            try:
-                res = run_one(v, rate, seconds, tmp / f"{v.name}-{r}")
-            except (RuntimeError, TimeoutError, OSError) as err:  # one broken stack costs its run only
-                res = {"failed": f"{type(err).__name__}: {str(err).splitlines()[0]}", **dict.fromkeys(PROCS)}
+            for attempt in range(2):  # a stack that faulted (a heartbeat late on a loaded machine) once more
+                try:
+                    res = run_one(v, rate, seconds, tmp / f"{v.name}-{r}-{attempt}")
+                    if res["tracking_to_the_end"]:
+                        break
+                    # a daemon that left tracking did less work: its numbers would flatter the variant
+                    res = {"failed": "left tracking during the measurement", **dict.fromkeys(PROCS)}
+                except (RuntimeError, TimeoutError, OSError) as err:  # a broken stack costs its run only
+                    res = {"failed": f"{type(err).__name__}: {str(err).splitlines()[0]}", **dict.fromkeys(PROCS)}
             per[v.name].append(res)
             if echo:
                 print(f"round {r + 1}/{rounds} {v.name}: " + _line(res), file=sys.stderr, flush=True)
@@ -172,6 +177,8 @@ def run(
 
 
 def _line(res: dict[str, Any]) -> str:
+    if "failed" in res:
+        return f"failed: {res['failed']}"
     return "  ".join(
         f"{n} {res[n]['us_per_cycle']:.0f} us/cycle ({res[n]['cpu_pct']:.1f} %)" if res[n] else f"{n} -" for n in PROCS
     )

@@ -107,7 +107,7 @@ def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
         ("zenoh", lambda: zenoh_latency.run(n=60 if quick else 300, interval_s=0.05)),
         ("record", lambda: record_bench.run(seconds=14.0 if quick else 60.0)),
         ("firmware_sim", lambda: _firmware_sim_bench(8.0 if quick else 30.0)),
-        ("bus_path", lambda: bus_path.run(rounds=2 if quick else 5, seconds=6.0 if quick else 15.0)),
+        ("bus_path", lambda: bus_path.run(rounds=2 if quick else 3, seconds=6.0 if quick else 12.0)),
         ("scale", lambda: _scale(quick)),
         ("hostile", lambda: hostile.run(seconds=10.0 if quick else 60.0)),
     ]
