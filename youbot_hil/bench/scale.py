@@ -44,6 +44,10 @@ def _router(tmp: Path) -> tuple[subprocess.Popen[bytes], str]:
 
 
 GOAL_RATIO = 1.5  #: per robot, p50 and p99 jitter against the floor's
+#: ``--baseline``: the bus path as it was before issue 15 (python-can's socketcand client; the emulator's
+#: truth every SYNC and its frames written by the hub's I/O thread), to compare in the same session
+BASELINE_QUERY = "?client=python-can"
+BASELINE_SIM: dict[str, Any] = {"truth_decimation": 1, "hub_flush": "io_thread"}
 
 
 def _inactive(c: ToolClient) -> bool:

@@ -60,7 +60,10 @@ def _bench(args: argparse.Namespace) -> int:
     elif args.what == "scale":
         from youbot_hil.bench import scale
 
-        result = scale.run(args.robots, args.rate, args.seconds)
+        if args.baseline:
+            result = scale.run(args.robots, args.rate, args.seconds, scale.BASELINE_QUERY, scale.BASELINE_SIM)
+        else:
+            result = scale.run(args.robots, args.rate, args.seconds)
     else:
         from youbot_hil.bench import record
 
@@ -114,4 +117,7 @@ def register(sub: Any) -> None:
     b.add_argument("--can", default=None, help="loop: bus (default: the emulator's socketcand hub)")
     b.add_argument("--setpoints", type=int, default=200, help="zenoh: setpoints to time")
     b.add_argument("--robots", type=int, default=2, help="scale: robots (emulator + daemon each) on one router")
+    b.add_argument(
+        "--baseline", action="store_true", help="scale: the bus path as before (python-can's client, the old emulator)"
+    )
     b.set_defaults(func=_bench)
