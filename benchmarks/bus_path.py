@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -125,6 +126,7 @@ def run(
 ) -> dict[str, Any]:
     """Every variant once per round; medians and ratios against the baseline of the same round."""
     variants = [v for v in VARIANTS if v.name == "baseline" or not only or v.name in only]
+    load_start = os.getloadavg()
     tmp = Path(tempfile.mkdtemp(prefix="bench-bus-path-"))
     per: dict[str, list[dict[str, Any]]] = {v.name: [] for v in variants}
     for r in range(rounds):
@@ -167,6 +169,8 @@ def run(
         "rounds": rounds,
         "baseline": "baseline",
         "variants": summary,
+        # what else the machine ran: 1-minute load averages at the start and the end (2 cores here)
+        "loadavg_1min": [load_start[0], os.getloadavg()[0]],
     }
     if "control" in summary:
         ratios = summary["control"]["daemon"]["ratios"]

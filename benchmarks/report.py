@@ -201,7 +201,14 @@ def _bus_path(out: list[str], results: Path) -> None:
         f"{r['rounds']} rounds of {r['seconds']:g} s at {r['rate_hz']:g} Hz, every variant a fresh stack (emulator "
         "serving the hub, the daemon tracking the circle, the recorder) once per round in rotated order; CPU from "
         "/proc per control cycle the loop ran; medians over the rounds, the ratio is the median of each round's "
-        "value over that round's baseline.\n"
+        "value over that round's baseline."
+        + (
+            f" The machine's 1-minute load average: {r['loadavg_1min'][0]:.1f} at the start, "
+            f"{r['loadavg_1min'][1]:.1f} at the end (other work beside the bench)."
+            if "loadavg_1min" in r
+            else ""
+        )
+        + "\n"
     )
     out.append(_table(rows, cols, 2))
     if "control_detected" in r:
