@@ -218,8 +218,9 @@ def _bus_path(out: list[str], results: Path) -> None:
         )
     after = r["variants"].get("after")
     if after:
+        names = {"daemon": "daemon", "sim": "emulator", "record": "recorder"}
         goals = ", ".join(
-            f"{p} {_f(after[p]['cpu_pct_median'], 1)} % (goal <= {g:g} %)"
+            f"{names[p]} {_f(after[p]['cpu_pct_median'], 1)} % (goal <= {g:g} %)"
             for p, g in CPU_GOALS.items()
             if after[p]["cpu_pct_median"] is not None
         )
