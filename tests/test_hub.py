@@ -201,6 +201,28 @@ def test_a_participant_does_not_receive_its_own_frames(parts: Participants) -> N
     assert [key(m)[0] for m in recv_n(local2, 2)] == [0x201, 0x202]
 
 
+def test_a_local_batch_is_on_the_bus_in_order_and_reaches_everyone_else(
+    hub: SocketcandHub, parts: Participants
+) -> None:
+    bus_order: list[Key] = []
+    hub.add_observer(lambda m: bus_order.append(key(m)))
+    a = parts.client()
+    local1 = parts.local("one")
+    local2 = parts.local("two")
+    batch = [frame(0x181 + i, bytes([i] * (i % 9))) for i in range(20)]
+    local1.send_batch(batch)
+    want = [key(m) for m in batch]
+    assert [key(m) for m in recv_n(a, 20)] == want
+    assert [key(m) for m in recv_n(local2, 20)] == want
+    assert bus_order == want
+    local1.send_batch([])  # nothing, and no error
+    with pytest.raises(can.CanOperationError):  # all or nothing: a bad frame in a batch sends none of it
+        local1.send_batch([frame(0x100), can.Message(arbitration_id=0x101, is_remote_frame=True, is_extended_id=False)])
+    local2.send(frame(0x80))
+    assert key(a.recv(timeout=LIVENESS_S)) == (0x80, False, b"")
+    assert key(local1.recv(timeout=LIVENESS_S)) == (0x80, False, b"")  # 0x100 never went on the bus
+
+
 def test_clients_joining_a_busy_bus_complete_the_handshake(hub: SocketcandHub, parts: Participants) -> None:
     """Frames never share a read with a handshake reply, however busy the bus is when a client joins."""
     bus_order: list[bytes] = []
