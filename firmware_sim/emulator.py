@@ -32,11 +32,13 @@ from firmware_sim.nodes.pose_sensor import PoseSensorNode
 from firmware_sim.nodes.slave import SlaveNode
 from firmware_sim.world.kinematics import YoubotKinematics
 from firmware_sim.world.plant import Plant
+from youbot_hil.infra.canbus import send_batch
 from youbot_hil.protocol.canopen import HEARTBEAT_BASE, NMT_COB, SDO_RX_BASE, SYNC_COB, SendOnlyNetwork
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
 
 log = structlog.get_logger("firmware_sim.emulator")
 TruthSink = Callable[[bytes], None]
+BURST_S = 0.0002  #: frames received within this of the last catch-up are handled without another
 EventSink = Callable[[str, str, dict[str, Any]], None]
 
 
@@ -214,7 +216,10 @@ class Emulator:
             return
         while msg is not None:
             now = self.clock()
-            self._advance(now)
+            # the frames of one burst (a cycle's RPDOs come in one read) share one catch-up: physics steps
+            # are 1 ms apart anyway, and a node timer is kept to within BURST_S
+            if now - self.now >= BURST_S:
+                self._advance(now)
             self._on_frame(msg, now)
             try:
                 msg = self.bus.recv(timeout=0.0)
@@ -324,18 +329,25 @@ class Emulator:
         heapq.heappush(self._out, (release, self._seq, cob_id, data))
 
     def _flush(self, now: float) -> None:
+        """Release the due replies, all in one batch (the hub: one write per client; SocketCAN and the
+        virtual bus: one frame at a time, as before). A failed send costs the frames not yet sent."""
         out = self._out
+        if not out or out[0][0] > now:
+            return
+        msgs = []
         while out and out[0][0] <= now:
             _, _, cob, data = heapq.heappop(out)
-            try:
-                self.bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
-            except can.CanError as err:
-                self.stats.tx_errors += 1
-                if self.stats.tx_errors % 1000 == 1:
-                    log.error("bus send failed", error=str(err), errors=self.stats.tx_errors)
-                continue
-            self.stats.frames_tx += 1
-            self.meter.add(now, len(data))
+            msgs.append(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+        try:
+            send_batch(self.bus, msgs)
+        except can.CanError as err:
+            self.stats.tx_errors += 1
+            if self.stats.tx_errors % 1000 == 1:
+                log.error("bus send failed", error=str(err), errors=self.stats.tx_errors)
+            return
+        self.stats.frames_tx += len(msgs)
+        for m in msgs:
+            self.meter.add(now, len(m.data))
 
     # ------------------------------------------------------------------ ground truth and events
 
