@@ -72,6 +72,8 @@ CASES: list[tuple[str, list[str], int, str]] = [
     ("record-zero-chunk", ["record", "--chunk-s", "0", "-o", "x.mcap"], 2, "--chunk-s must be > 0"),
     # the other processes
     ("router-config-missing", ["router", "--config", "missing.json5"], 2, "missing.json5: No such file"),
+    ("router-no-config", ["router"], 2, "give --config ROUTER.json5"),
+    ("router-users-exist", ["router", "--new-users", "users.txt"], 1, "users.txt: exists, not replaced"),
     ("foxglove-bad-port", ["foxglove", "--port", "70000"], 2, "--port 70000: not a port"),
     ("foxglove-bad-endpoint", ["foxglove", "--connect", "bogus"], 2, "--connect 'bogus'"),
     ("demo-negative-duration", ["demo", "--duration", "-1"], 2, "--duration -1 and --laps 2 must be > 0"),
@@ -95,6 +97,7 @@ def folder(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     (d / "notmcap.mcap").write_text("not a recording\n")
     (d / "bad.json").write_text("{\n")
     (d / "bad.toml").write_text("robot = \n")
+    (d / "users.txt").write_text("operator:kept\n")
     shipped = data_file("youbot.toml").read_text()
     (d / "eds.toml").write_text(shipped.replace('drive_eds = "youbot_drive.eds"', 'drive_eds = "/nonexistent/d.eds"'))
     (d / "pw.toml").write_text(shipped.replace("[zenoh]\n", '[zenoh]\nuser = "daemon"\npassword_file = "none.pw"\n'))
@@ -116,6 +119,7 @@ def test_a_mistake_is_one_line_and_a_nonzero_exit(folder: Path, argv: list[str],
     line = _one_line(r)
     assert r.returncode == code, (r.returncode, line)
     assert says in line, line
+    assert (folder / "users.txt").read_text() == "operator:kept\n"  # no mistake replaces a file
 
 
 @pytest.mark.parametrize(("argv", "code", "says"), [c[1:] for c in SIM_CASES], ids=[c[0] for c in SIM_CASES])
