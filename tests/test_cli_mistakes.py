@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from mcap.writer import Writer
 
 from tests.stack import BIN
 from youbot_hil.evaluation.topology import free_port
@@ -65,10 +66,11 @@ CASES: list[tuple[str, list[str], int, str]] = [
     ("recover-not-mcap", ["mcap", "recover", "notmcap.mcap", "out.mcap"], 1, "not an MCAP file"),
     # the file is looked at before Zenoh: the line is about the file, not the endpoint
     ("replay-not-mcap", ["replay", "notmcap.mcap", "--zenoh-connect", NOBODY], 1, "notmcap.mcap: not an MCAP"),
+    ("replay-nobody-listens", ["replay", "run.mcap", "--zenoh-connect", NOBODY], 1, "no daemon or router"),
     ("replay-nowhere", ["replay", "run.mcap"], 2, "nowhere to replay to"),
     ("replay-negative-rate", ["replay", "run.mcap", "--rate", "-1", "--zenoh-connect", NOBODY], 2, "--rate -1"),
     ("record-bad-endpoint", ["record", "--connect", "bogus", "-o", "x.mcap", "--no-can"], 2, "--connect 'bogus'"),
-    ("record-nobody-listens", ["record", "--connect", NOBODY, "-o", "x.mcap", "--no-can"], 1, "Unable to connect"),
+    ("record-nobody-listens", ["record", "--connect", NOBODY, "-o", "x.mcap", "--no-can"], 1, "no daemon or router"),
     ("record-zero-chunk", ["record", "--chunk-s", "0", "-o", "x.mcap"], 2, "--chunk-s must be > 0"),
     # the other processes
     ("router-config-missing", ["router", "--config", "missing.json5"], 2, "missing.json5: No such file"),
@@ -98,6 +100,10 @@ def folder(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     (d / "bad.json").write_text("{\n")
     (d / "bad.toml").write_text("robot = \n")
     (d / "users.txt").write_text("operator:kept\n")
+    with (d / "run.mcap").open("wb") as f:  # a recording with nothing in it
+        writer = Writer(f)
+        writer.start()
+        writer.finish()
     shipped = data_file("youbot.toml").read_text()
     (d / "eds.toml").write_text(shipped.replace('drive_eds = "youbot_drive.eds"', 'drive_eds = "/nonexistent/d.eds"'))
     (d / "pw.toml").write_text(shipped.replace("[zenoh]\n", '[zenoh]\nuser = "daemon"\npassword_file = "none.pw"\n'))

@@ -213,6 +213,8 @@ def open_session(cfg: ZenohConfig, *, listen: bool = True) -> zenoh.Session:
     try:
         return zenoh.open(zc)
     except (zenoh.ZError, OSError, ValueError) as err:
+        if cfg.connect and not (listen and cfg.listen):  # only connecting: nothing there, or a refused login
+            raise SessionError(unreachable(list(cfg.connect), cfg.user)) from None
         where = ", ".join([*(cfg.listen if listen else []), *cfg.connect]) or "(no endpoints)"
         raise SessionError(f"zenoh session on {where} failed: {zenoh_reason(err)}") from None
 
