@@ -286,7 +286,8 @@ class Topology:
 
         rec = self.recorder
         assert rec is not None, "start_recorder first"
-        with ToolClient(self.robot, [self.router or self.z_sim], timeout_s=1.0) as tool:
+        login = (self.user, self.password_file) if self.router else (None, None)
+        with ToolClient(self.robot, [self.router or self.z_sim], 1.0, *login) as tool:
 
             def ready() -> dict[str, Any] | None:
                 if not rec.alive():
