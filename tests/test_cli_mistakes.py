@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from mcap.writer import Writer
 
 from tests.stack import BIN
 from youbot_hil.evaluation.topology import free_port
@@ -65,13 +66,16 @@ CASES: list[tuple[str, list[str], int, str]] = [
     ("recover-not-mcap", ["mcap", "recover", "notmcap.mcap", "out.mcap"], 1, "not an MCAP file"),
     # the file is looked at before Zenoh: the line is about the file, not the endpoint
     ("replay-not-mcap", ["replay", "notmcap.mcap", "--zenoh-connect", NOBODY], 1, "notmcap.mcap: not an MCAP"),
+    ("replay-nobody-listens", ["replay", "run.mcap", "--zenoh-connect", NOBODY], 1, "no daemon or router"),
     ("replay-nowhere", ["replay", "run.mcap"], 2, "nowhere to replay to"),
     ("replay-negative-rate", ["replay", "run.mcap", "--rate", "-1", "--zenoh-connect", NOBODY], 2, "--rate -1"),
     ("record-bad-endpoint", ["record", "--connect", "bogus", "-o", "x.mcap", "--no-can"], 2, "--connect 'bogus'"),
-    ("record-nobody-listens", ["record", "--connect", NOBODY, "-o", "x.mcap", "--no-can"], 1, "Unable to connect"),
+    ("record-nobody-listens", ["record", "--connect", NOBODY, "-o", "x.mcap", "--no-can"], 1, "no daemon or router"),
     ("record-zero-chunk", ["record", "--chunk-s", "0", "-o", "x.mcap"], 2, "--chunk-s must be > 0"),
     # the other processes
     ("router-config-missing", ["router", "--config", "missing.json5"], 2, "missing.json5: No such file"),
+    ("router-no-config", ["router"], 2, "give --config ROUTER.json5"),
+    ("router-users-exist", ["router", "--new-users", "users.txt"], 1, "users.txt: exists, not replaced"),
     ("foxglove-bad-port", ["foxglove", "--port", "70000"], 2, "--port 70000: not a port"),
     ("foxglove-bad-endpoint", ["foxglove", "--connect", "bogus"], 2, "--connect 'bogus'"),
     ("demo-negative-duration", ["demo", "--duration", "-1"], 2, "--duration -1 and --laps 2 must be > 0"),
@@ -95,6 +99,11 @@ def folder(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     (d / "notmcap.mcap").write_text("not a recording\n")
     (d / "bad.json").write_text("{\n")
     (d / "bad.toml").write_text("robot = \n")
+    (d / "users.txt").write_text("operator:kept\n")
+    with (d / "run.mcap").open("wb") as f:  # a recording with nothing in it
+        writer = Writer(f)
+        writer.start()
+        writer.finish()
     shipped = data_file("youbot.toml").read_text()
     (d / "eds.toml").write_text(shipped.replace('drive_eds = "youbot_drive.eds"', 'drive_eds = "/nonexistent/d.eds"'))
     (d / "pw.toml").write_text(shipped.replace("[zenoh]\n", '[zenoh]\nuser = "daemon"\npassword_file = "none.pw"\n'))
@@ -116,6 +125,7 @@ def test_a_mistake_is_one_line_and_a_nonzero_exit(folder: Path, argv: list[str],
     line = _one_line(r)
     assert r.returncode == code, (r.returncode, line)
     assert says in line, line
+    assert (folder / "users.txt").read_text() == "operator:kept\n"  # no mistake replaces a file
 
 
 @pytest.mark.parametrize(("argv", "code", "says"), [c[1:] for c in SIM_CASES], ids=[c[0] for c in SIM_CASES])
