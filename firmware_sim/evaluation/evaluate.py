@@ -36,6 +36,7 @@ probe's amplitudes, so J_hat(0) and the whole run differ from seed to seed.
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import multiprocessing
 import os
@@ -227,6 +228,8 @@ def run_job(job: Job) -> dict[str, Any]:
             "j_frobenius_error": float(np.mean(np.array(tr.jfro)[m])),
         }
     out["heading_drift_deg"] = math.degrees(tr.phi[-1] - tr.phi[0]) if tr.phi else None
+    del res
+    gc.collect()  # the loop's cyclic garbage: the next run's gc.freeze would keep it (a worker runs many)
     return out
 
 
