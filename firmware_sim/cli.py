@@ -97,7 +97,7 @@ def _evaluate(argv: Sequence[str]) -> int:
         "--quick",
         action="store_true",
         help="2 seeds and shorter runs: 1.5 laps in 30 s instead of 2 in 40 s (steady window: the last 10 s, "
-        "half a lap); laps_10 keeps its 10 laps. About 5 minutes on an idle 2-core machine (about 560 s of CPU; "
+        "half a lap); laps_10 keeps its 10 laps. About 5 minutes on an idle 2-core machine (about 600 s of CPU; "
         "much longer when others share the cores).",
     )
     p.add_argument("--controller", action="append", choices=ev.CONTROLLERS, help="only these (repeatable)")
