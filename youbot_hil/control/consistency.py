@@ -85,6 +85,9 @@ class ConsistencyMonitor:
         lo, hi = chi2_mean_bounds(M_TASK, p.window)
         self.nis_bounds = (lo / p.nis_tolerance, hi * p.nis_tolerance)
         self._ww = np.zeros((N_JOINT, N_JOINT))
+        # the window's sums y.p, y.y, p.p and NIS, in place: Python float accumulators would be new
+        # objects every sample, and the allocation check (bench step) would see their count move
+        self._sums = np.zeros(4)
         self._outer = np.empty((N_JOINT, N_JOINT))
         self.reset()
 
@@ -101,8 +104,7 @@ class ConsistencyMonitor:
     def _clear(self) -> None:
         self._n = 0
         self._n_nis = 0
-        self._nis_sum = 0.0
-        self._yp = self._yy = self._pp = 0.0
+        self._sums[...] = 0.0
         self._faded = 0
         self._ww[...] = 0.0
 
@@ -118,11 +120,12 @@ class ConsistencyMonitor:
         """
         a, b, c = y.tolist()
         pa, pb, pc = predicted.tolist()
-        self._yp += a * pa + b * pb + c * pc
-        self._yy += a * a + b * b + c * c
-        self._pp += pa * pa + pb * pb + pc * pc
+        sums = self._sums
+        sums[0] += a * pa + b * pb + c * pc
+        sums[1] += a * a + b * b + c * c
+        sums[2] += pa * pa + pb * pb + pc * pc
         if math.isfinite(nis):
-            self._nis_sum += nis
+            sums[3] += nis
             self._n_nis += 1
         if lam > 1.0:
             self._faded += 1
@@ -138,10 +141,11 @@ class ConsistencyMonitor:
         p = self.params
         eig = np.linalg.eigvalsh(self._ww / self._n)  # once per window: 8x8, about 10 us
         self.excitation = (float(eig[0]), float(eig[-1]))
-        denom = math.sqrt(self._yy * self._pp)
-        self.alignment = self._yp / denom if denom > 0.0 else math.nan
+        yp, yy, pp, nis_sum = self._sums.tolist()
+        denom = math.sqrt(yy * pp)
+        self.alignment = yp / denom if denom > 0.0 else math.nan
         self.fading = self._faded / self._n
-        self.nis_window = self._nis_sum / self._n_nis if self._n_nis >= p.window // 2 else math.nan
+        self.nis_window = nis_sum / self._n_nis if self._n_nis >= p.window // 2 else math.nan
         lo, hi = self.nis_bounds
         verdict: Verdict
         if self.excitation[1] < p.min_excitation:
