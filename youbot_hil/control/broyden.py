@@ -21,6 +21,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
+from youbot_hil.control.outlier_gate import OutlierGate
 
 
 class BroydenParams(BaseModel):
@@ -33,6 +34,7 @@ class BroydenParams(BaseModel):
     omega_min: float = Field(1e-3, ge=0.0, description="freeze below this ||omega||")
     nis_gate: float = Field(100.0, gt=0.0, description="refuse a sample with v^T v / sigma2 above this (STKF's D9)")
     nis_persist: int = Field(5, ge=1, description="take the sample anyway when this many in a row exceed it (D9)")
+    gate_hold: int = Field(20, ge=0, description="samples taken after a persistent change (D9; the STKF's window N)")
     var_weight: float = Field(0.02, gt=0.0, le=1.0, description="weight of a new sample in sigma2 (about 50 samples)")
     var0: float = Field(1e-4, gt=0.0, description="sigma2 after a reset, (m/s)^2 per axis")
     var_floor: float = Field(1e-6, gt=0.0, description="lower bound of sigma2, (m/s)^2 (the pose quantum's rate)")
@@ -53,7 +55,7 @@ class Broyden:
         self.rejected = 0
         self.nis = 0.0  #: v^T v / sigma2 of the last sample (the gate's statistic)
         self.sigma2 = self.params.var0
-        self._over_gate = 0
+        self._gate = OutlierGate(self.params.nis_gate, self.params.nis_persist, self.params.gate_hold)
         if J0 is not None:
             self.reset(J0)
 
@@ -63,7 +65,7 @@ class Broyden:
         self.frozen = True
         self.rejected = 0
         self.sigma2 = self.params.var0
-        self._over_gate = 0
+        self._gate.reset()
 
     def update(self, omega: Array, y: Array) -> None:
         """J += alpha v omega^T / (omega^T omega + mu), v = y - J omega, unless the gate refuses v."""
@@ -77,12 +79,8 @@ class Broyden:
         np.subtract(y, self.J @ omega, out=v)
         vv = float(v @ v)
         self.nis = vv / self.sigma2
-        if self.nis <= p.nis_gate:  # D9, as in the STKF
-            self._over_gate = 0
-        else:
-            self._over_gate += 1
-            if self._over_gate < p.nis_persist:
-                self.rejected += 1
-                return
+        if not self._gate.admit(self.nis):  # D9, as in the STKF
+            self.rejected += 1
+            return
         self.sigma2 = max(p.var_floor, (1.0 - p.var_weight) * self.sigma2 + p.var_weight * vv / M_TASK)
         self.J += np.multiply.outer(v, omega * (p.alpha / (ww + p.mu)))

@@ -48,6 +48,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
 from youbot_hil.control.linalg import spd3_inverse
+from youbot_hil.control.outlier_gate import OutlierGate
 
 A_STATE = M_TASK * N_JOINT  #: a = 24, eq. 4
 
@@ -122,8 +123,7 @@ class STKF:
         self.frozen = True
         self.nis = 0.0  #: v^T S^-1 v of the last sample (D9)
         self.rejected = 0  #: samples refused by the outlier gate since the last reset (D9)
-        self._over_gate = 0
-        self._gate_open = 0
+        self._gate = OutlierGate(p.nis_gate, p.nis_persist, p.window)  # D9, held open for N after a change
         self.k = 0
         self.reset(J0 if J0 is not None else np.zeros((M_TASK, N_JOINT)))
 
@@ -143,8 +143,7 @@ class STKF:
         self.trace_p = A_STATE * self.params.p0
         self.frozen = True
         self.rejected = 0
-        self._over_gate = 0
-        self._gate_open = 0
+        self._gate.reset()
 
     def update(self, omega: Array, y: Array) -> None:
         """One STKF step with omega(k) and y(k) = Delta chi / Ts (eqs. 5-13)."""
@@ -164,16 +163,9 @@ class STKF:
         a, b, c = v.tolist()
         (s00, s01, s02), (_, s11, s12), (_, _, s22) = Sinv.tolist()
         self.nis = nis = a * (s00 * a + 2.0 * (s01 * b + s02 * c)) + b * (s11 * b + 2.0 * s12 * c) + c * s22 * c
-        if self._gate_open > 0:  # D9: a change was seen; its next N samples are all taken
-            self._gate_open -= 1
-        elif nis <= p.nis_gate:  # D9
-            self._over_gate = 0
-        else:
-            self._over_gate += 1
-            if self._over_gate < p.nis_persist:
-                self.rejected += 1
-                return
-            self._gate_open = p.window  # the nis_persist-th in a row: a change, not a glitch
+        if not self._gate.admit(nis):  # D9
+            self.rejected += 1
+            return
         np.matmul(PHt, Sinv, out=K)  # K_F = P H^T S^-1 (eq. 6)
         vvT = np.multiply.outer(v, v, out=self._vvT)
         # C(k) = 1/N sum of the last N v v^T (eq. 9): a running sum over a ring of N
