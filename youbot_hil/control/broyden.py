@@ -20,7 +20,7 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
+from youbot_hil.control.estimator import M_TASK, Array, EstimatorStatus
 from youbot_hil.control.outlier_gate import OutlierGate
 
 
@@ -40,19 +40,14 @@ class BroydenParams(BaseModel):
     var_floor: float = Field(1e-6, gt=0.0, description="lower bound of sigma2, (m/s)^2 (the pose quantum's rate)")
 
 
-class Broyden:
+class Broyden(EstimatorStatus):
     """Rank-one secant update of J_hat, behind the D9 outlier gate."""
 
     name = "broyden"
 
     def __init__(self, params: BroydenParams | None = None, J0: Array | None = None) -> None:
         self.params = params or BroydenParams()
-        self.J = np.zeros((M_TASK, N_JOINT))
-        self.innovation = np.zeros(M_TASK)
-        self.lam = 1.0
-        self.trace_p = 0.0
-        self.frozen = True
-        self.rejected = 0
+        super().__init__()
         self.nis = 0.0  #: v^T v / sigma2 of the last sample (the gate's statistic)
         self.sigma2 = self.params.var0
         self._gate = OutlierGate(self.params.nis_gate, self.params.nis_persist, self.params.gate_hold)

@@ -7,6 +7,7 @@ Delta chi / Ts over the same period (eq. 3). STKF, Broyden and the oracle implem
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 import numpy as np
@@ -35,3 +36,16 @@ class JacobianEstimator(Protocol):
 
     def update(self, omega: Array, y: Array) -> None:
         """One estimation step with omega(k) (8,) and y(k) = Delta chi / Ts (3,)."""
+
+
+class EstimatorStatus:
+    """The status fields of the protocol with the values of an estimator without a covariance."""
+
+    def __init__(self) -> None:
+        self.J = np.zeros((M_TASK, N_JOINT))
+        self.innovation = np.zeros(M_TASK)
+        self.lam = 1.0
+        self.trace_p = 0.0
+        self.frozen = True
+        self.rejected = 0
+        self.nis = math.nan

@@ -7,26 +7,18 @@ v(k) = Delta chi / Ts - J_hat omega (eq. 7) for telemetry and the evaluation's N
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
+from youbot_hil.control.estimator import Array, EstimatorStatus
 
 
-class Frozen:
+class Frozen(EstimatorStatus):
     """J_hat(k) = J_hat(0) for every k."""
 
     name = "frozen"
 
     def __init__(self, J0: Array | None = None) -> None:
-        self.J = np.zeros((M_TASK, N_JOINT))
-        self.innovation = np.zeros(M_TASK)
-        self.lam = 1.0
-        self.trace_p = 0.0
-        self.frozen = True
-        self.rejected = 0
-        self.nis = math.nan  # no covariance, no S
+        super().__init__()
         if J0 is not None:
             self.reset(J0)
 

@@ -7,28 +7,22 @@ offers it, because the controller it deploys is model-free.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
 
-from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
+from youbot_hil.control.estimator import Array, EstimatorStatus
 
 
-class Oracle:
+class Oracle(EstimatorStatus):
     """J_hat(k) = truth(), refreshed at every update; the data are only used for the innovation."""
 
     name = "oracle"
 
     def __init__(self, truth: Callable[[], Array]) -> None:
+        super().__init__()
         self._truth = truth
-        self.J = np.zeros((M_TASK, N_JOINT))
-        self.innovation = np.zeros(M_TASK)
-        self.lam = 1.0
-        self.trace_p = 0.0
         self.frozen = False
-        self.rejected = 0
-        self.nis = math.nan  # no covariance, no S
 
     def reset(self, J0: Array) -> None:
         """Ignore J0: the oracle always knows."""
