@@ -1,12 +1,14 @@
 """A CAN bus served as a socketcand hub on loopback TCP, for machines whose kernel has no SocketCAN.
 
 The emulator's own CANopen nodes attach in-process (:meth:`SocketcandHub.attach`); the controller, the
-recorder and the tools connect with python-can's ``socketcand`` interface. Every frame that any
+recorder and the tools connect with the project's python-can interface ``youbot_hub``
+(youbot_hil/infra/hubcan.py) or python-can's own ``socketcand`` interface. Every frame that any
 participant sends reaches every other participant, in one global order, as on a real bus.
 
 Only the part of the socketcand protocol that python-can's client uses is served: ``< hi >``,
 ``< open CHANNEL >`` (every channel name joins the one bus), ``< rawmode >``, ``< send ... >``,
-``< frame ... >`` and ``< echo >``. One I/O thread multiplexes all sockets with :mod:`selectors`.
+``< frame ... >`` and ``< echo >``. One I/O thread multiplexes all sockets with :mod:`selectors`; a
+local participant's frames are written by the sending thread itself (``flush_in_sender``).
 """
 
 from __future__ import annotations
