@@ -62,8 +62,7 @@ class HubBus(can.BusABC):
             raise
         self._sock.settimeout(None)
         self._fd = self._sock.fileno()
-        self._poll = select.poll()
-        self._poll.register(self._fd, select.POLLIN)
+        self._fds = (self._fd,)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
 
     # ------------------------------------------------------------------ handshake
@@ -152,7 +151,9 @@ class HubBus(can.BusABC):
         if timeout is not None and timeout <= 0.0:
             return None, False
         try:
-            ready = self._poll.poll(None if timeout is None else timeout * 1000.0)
+            # select, not poll: poll's timeout is in whole milliseconds (rounded up), and the loop serves the
+            # bus up to a guard before the next cycle: 0.3 ms left must not become 1 ms
+            ready, _, _ = select.select(self._fds, (), (), timeout)
         except OSError as err:
             raise can.CanOperationError(f"{self.channel_info}: receive failed: {err}") from err
         if ready and self._read(socket.MSG_DONTWAIT) and rx:
