@@ -182,14 +182,38 @@ class Watched(SimulatedYoubot):
         super().write(command, omega)
 
 
-def _run(hook: offline.CycleHook | None = None, nan_at_read: int | None = None) -> tuple[Watched, list[str]]:
-    cfg = daemon_config(ControllerParams(), 200.0)
+def _run(
+    hook: offline.CycleHook | None = None,
+    nan_at_read: int | None = None,
+    params: ControllerParams | None = None,
+    circle: Circle | None = None,
+) -> tuple[Watched, list[str]]:
+    cfg = daemon_config(params or ControllerParams(), 200.0)
     clock = offline.SimClock()
     plant = Plant(kinematics=YoubotKinematics())
     hw = Watched(plant, clock, cfg.period, nan_at_read=nan_at_read)
-    circle = Circle(radius=0.3, height=0.55, laps=0.5, duration=6.0)
+    circle = circle or Circle(radius=0.3, height=0.55, laps=0.5, duration=6.0)
     res = offline.run(cfg.manager(), hw, clock, circle_setpoint(circle), circle.duration, on_cycle=hook)
     return hw, [e["reason"] for e in res.events if e["kind"] == "fault"]
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_the_base_heading_is_held_over_a_lap_only_with_the_null_space_task(enabled: bool) -> None:
+    p = ControllerParams()
+    ns = p.actuators.null_space.model_copy(update={"enabled": enabled})
+    p = p.model_copy(update={"actuators": p.actuators.model_copy(update={"null_space": ns})})
+    worst = {"phi": 0.0}
+
+    def watch(loop: ControlLoop, t: float | None) -> None:
+        worst["phi"] = max(worst["phi"], abs(float(loop.hw.feedback.q[2])))  # odometry, from phi = 0
+
+    hw, faults = _run(watch, params=p, circle=Circle(laps=1.0, duration=20.0))
+    assert faults == []
+    assert max(float(np.max(np.abs(T[:4] @ w))) for _, w in hw.written) <= 20.0 * (1 + 1e-9)  # wheels
+    if enabled:
+        assert math.degrees(worst["phi"]) < 3.0
+    else:
+        assert math.degrees(worst["phi"]) > 5.0  # the minimum-norm solution turns the base as it likes
 
 
 def _fault_stop_at_once(hw: Watched) -> None:
