@@ -1,8 +1,8 @@
 """Odometry of the mecanum base: wheel angle deltas integrated into the base pose.
 
 The hardware interface reports the base as (x, y, phi) in the odometry frame, the way the
-joint encoders measured it; the controller never uses it (it sees omega and chi only), the
-telemetry and the 3D view do.
+joint encoders measured it; the control law uses only its heading phi (the null-space heading
+hold, control/limits.py), the telemetry and the 3D view all of it.
 """
 
 from __future__ import annotations
