@@ -186,8 +186,18 @@ class JointLimits:
         self.lo = np.asarray(params.joint_min, dtype=float)
         self.hi = np.asarray(params.joint_max, dtype=float)
         self._half_inv_a = 0.5 / np.asarray(params.accel_max[4:], dtype=float)
+        self._lo: list[float] = self.lo.tolist()
+        self._hi: list[float] = self.hi.tolist()
+        self._reach_max = params.drop_margin + max(ARM_SPEED_LIMIT, *params.speed_max[4:]) ** 2 * float(
+            self._half_inv_a.max()
+        )  # the widest reach blocked() can have: at full speed
         self.z = np.zeros(N_JOINT)
         self.heading_ref: float | None = None  #: phi_0, set at the first tracking step
+
+    def _nearest(self, q: Array) -> float:
+        """The smallest distance of an arm joint to one of its limits (rad; negative: past it)."""
+        arm: list[float] = q[ARM0:].tolist()
+        return min(min(a - lo, hi - a) for a, lo, hi in zip(arm, self._lo, self._hi, strict=True))
 
     def secondary(self, q: Array) -> Array:
         """z (8) of the joint-limit band at joint positions q (x, y, phi, 5 arm joints); an internal buffer."""
@@ -197,6 +207,8 @@ class JointLimits:
         if not ns.enabled:
             return z
         band, rate = ns.joint_band, ns.joint_rate
+        if self._nearest(q) > band:  # the usual case: no joint in its band
+            return z
         for i in range(N_ARM):
             qi = float(q[ARM0 + i])
             into_hi = qi - (float(self.hi[i]) - band)
@@ -225,16 +237,18 @@ class JointLimits:
         deceleration even when the new omega turns it round, which a change scaled with the others'
         would not do.
         """
-        out = []
+        out: list[int] = []
         m = self.params.drop_margin
+        if self._nearest(q) > self._reach_max:  # no joint anywhere near a limit
+            return out
         for i in range(N_ARM):
             k = ARM0 + i
             w = float(omega[k])
-            v = float(rate_now[k])
-            reach = m + v * v * float(self._half_inv_a[i])  # margin + v^2 / (2 a_max)
+            vk = float(rate_now[k])
+            reach = m + vk * vk * float(self._half_inv_a[i])  # margin + v^2 / (2 a_max)
             qi = float(q[k])
-            if ((w > 0.0 or v > 0.0) and qi >= float(self.hi[i]) - reach) or (
-                (w < 0.0 or v < 0.0) and qi <= float(self.lo[i]) + reach
+            if ((w > 0.0 or vk > 0.0) and qi >= float(self.hi[i]) - reach) or (
+                (w < 0.0 or vk < 0.0) and qi <= float(self.lo[i]) + reach
             ):
                 out.append(k)
         return out
