@@ -63,6 +63,11 @@ def test_bring_up_to_inactive_and_status(stack: Stack) -> None:
     # the master's own heartbeat is on the bus, as node 0x7F, operational
     hb = wait_until(lambda: [f for f in stack.observer.frames if f.id == 0x77F], 2, "master heartbeat")  # type: ignore[union-attr]
     assert hb[-1].data == b"\x05"
+    # the arm drives' software position limits (0x607D), read at bring-up, are the controller's
+    limits = st["config"]["joint_limits"]
+    assert limits["from"] == "drives (0x607D)"
+    assert limits["min_deg"] == pytest.approx([-169.0, -65.0, -151.0, -102.5, -167.5], abs=1e-3)
+    assert limits["max_deg"] == pytest.approx([169.0, 90.0, 146.0, 102.5, 167.5], abs=1e-3)
 
 
 def test_circle_tracked_over_the_bus_close_to_offline(stack: Stack) -> None:

@@ -18,7 +18,7 @@ from youbot_hil.control.limits import ActuatorLimiter, ActuatorParams
 from youbot_hil.control.smc import SlidingModeLaw, SMCParams
 from youbot_hil.control.trajectory import Circle
 from youbot_hil.evaluation import offline
-from youbot_hil.hardware.interface import DriveCommand, Feedback
+from youbot_hil.hardware.interface import BringUp, DriveCommand, Feedback
 from youbot_hil.manager.loop import ControlLoop
 from youbot_hil.protocol.joint_space import JointSpace
 from youbot_hil.protocol.youbot import ARM_JOINT_UPPER
@@ -261,3 +261,23 @@ def test_a_joint_still_moving_into_its_limit_is_dropped_and_stopped_at_its_full_
     assert law.limiter.accel_scale < 0.5  # while the rest of the change was scaled down
     change = T @ (w - np.array([0.5, -0.5, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0]))
     assert np.all(np.abs(change) <= np.asarray(act.accel_max) * TS * (1 + 1e-9))
+
+
+def test_the_drives_position_limits_read_at_bring_up_replace_the_configured_ones() -> None:
+    lower = (-2.0, -1.0, -2.0, -1.5, -2.5)
+    upper = (2.0, 0.3, 2.0, 1.5, 2.5)  # arm joint 2 stops at 0.3 rad on these drives
+
+    class Commissioned(Watched):
+        def bring_up_result(self) -> BringUp | None:
+            return BringUp(True, "simulated", (), (lower, upper))
+
+    cfg = daemon_config(ControllerParams(), 200.0)
+    clock = offline.SimClock()
+    hw = Commissioned(Plant(kinematics=YoubotKinematics()), clock, cfg.period)
+    circle = Circle(radius=0.3, height=0.55, laps=0.25, duration=3.0)
+    res = offline.run(cfg.manager(), hw, clock, circle_setpoint(circle), circle.duration)
+    act = res.loop.controller.params.actuators
+    assert (act.joint_min, act.joint_max) == (lower, upper)
+    assert res.loop.controller.smc.joints is not None and res.loop.controller.smc.joints.hi[1] == 0.3
+    said = [e for e in res.events if e["message"] == "arm joint limits read from the drives (0x607D)"]
+    assert len(said) == 1 and said[0]["detail"]["max_deg"][1] == round(math.degrees(0.3), 1)

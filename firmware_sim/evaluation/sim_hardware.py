@@ -80,7 +80,8 @@ class SimulatedYoubot:
 
     def bring_up_result(self) -> BringUp | None:
         """Configured at once."""
-        return BringUp(True, "simulated")
+        g = self.plant.kinematics.geometry  # what the drives' 0x607D hold, as the emulator commissions them
+        return BringUp(True, "simulated", (), (tuple(g.lower), tuple(g.upper)))
 
     def cancel_bring_up(self) -> None:
         """Nothing runs."""

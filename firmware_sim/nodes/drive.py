@@ -5,7 +5,8 @@ position and velocity actual in increments) to one joint of the plant. In Operat
 and mode 9 it commands the plant to the target velocity (clamped to its limit, which raises
 the statusword's internal-limit bit); on quick stop or a fault it ramps down at its
 quick-stop deceleration; otherwise it holds the joint. It raises emergencies as a real drive
-does: arm joint at a position limit, encoder fault (a stuck encoder under motion), injected
+does: arm joint at a position limit (its software position limits, 0x607D, are the joint's, as
+commissioned), encoder fault (a stuck encoder under motion), injected
 following error or over-current, and heartbeat loss of its master (reaction set by 0x6007).
 """
 
@@ -103,9 +104,20 @@ class DriveNode(SlaveNode):
     def boot(self, now: float, communication_only: bool = False) -> None:
         """Boot, then the drive's self-test passes: Switch On Disabled (transition 1)."""
         super().boot(now, communication_only)
+        self._commission_position_limits()
         self.pds.quick_stop_option = self.store.get(0x605A)
         self.pds.initialised()
         self.sample(now)
+
+    def _commission_position_limits(self) -> None:
+        """An arm drive's software position limits (0x607D), as commissioned: the joint's limits."""
+        if not self.is_arm or 0x607D not in self.store.object_dictionary:
+            return
+        g = self.plant.kinematics.geometry
+        i = self.joint - 4
+        for sub, limit in ((1, g.lower[i]), (2, g.upper[i])):
+            var = self.store.variable(0x607D, sub)
+            self.store.values[(0x607D, sub)] = bytes(var.encode_raw(round(limit * self.tpr)))
 
     def check_parameter(self, index: int, subindex: int, value: int) -> None:
         """Only mode 9 (and 0, no mode) is supported."""

@@ -25,7 +25,7 @@ from youbot_hil.infra.settings import Section, data_file
 from youbot_hil.protocol.canopen import NMT_COB, RPDO_BASE, TPDO_BASE, NmtCommand, Send, SendOnlyNetwork
 from youbot_hil.protocol.eds import DRIVE_OBJECTS, POSE_OBJECTS, load_eds
 from youbot_hil.protocol.pdo import DRIVE_RPDOS, DRIVE_TPDOS, POSE_TPDOS
-from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, MASTER_NODE_ID, POSE_NODE_ID
+from youbot_hil.protocol.youbot import ARM_NODE_IDS, DRIVE_NODE_IDS, MASTER_NODE_ID, POSE_NODE_ID
 
 log = structlog.get_logger("youbot_hil.canopen")
 
@@ -80,6 +80,7 @@ class CanopenMaster:
         self.network = SendOnlyNetwork(send)
         self.nodes: dict[int, canopen.RemoteNode] = {nid: self._add(nid, od) for nid, od in ods.items()}
         self.drives = {nid: self.nodes[nid] for nid in DRIVE_NODE_IDS}
+        self.position_limits: dict[int, tuple[int, int]] = {}  #: arm node -> 0x607D min, max (increments)
         self._booted = {nid: threading.Event() for nid in self.nodes}
 
     def _add(self, node_id: int, od: odmod.ObjectDictionary) -> canopen.RemoteNode:
@@ -164,6 +165,9 @@ class CanopenMaster:
             sdo[0x6007].raw = ABORT_QUICK_STOP
             sdo[0x6060].raw = MODE_CSV
             self._program(nid, node, DRIVE_TPDOS, DRIVE_RPDOS)
+            if nid in ARM_NODE_IDS and 0x607D in node.object_dictionary:
+                # software position limits (increments): the joint limits the controller keeps to
+                self.position_limits[nid] = (int(sdo[0x607D][1].raw), int(sdo[0x607D][2].raw))
             if int(sdo[0x6061].raw) != MODE_CSV:
                 raise BringUpError(f"node {nid}: mode of operation did not become 9 (csv)")
         else:

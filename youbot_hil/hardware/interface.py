@@ -71,6 +71,8 @@ class BringUp:
     ok: bool
     reason: str
     identities: tuple[NodeIdentity, ...] = ()
+    #: the arm joints' position limits (rad, lower and upper) the drives hold (0x607D), if they all do
+    joint_limits: tuple[tuple[float, ...], tuple[float, ...]] | None = None
 
 
 @dataclass

@@ -32,7 +32,14 @@ from youbot_hil.protocol.canopen import NmtCommand
 from youbot_hil.protocol.cia402 import CMD_DISABLE_VOLTAGE, CMD_QUICK_STOP
 from youbot_hil.protocol.joint_space import JointSpace
 from youbot_hil.protocol.mecanum import Array
-from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, N_DRIVES, NODE_ORDER, POSE_NODE_ID
+from youbot_hil.protocol.youbot import (
+    ARM_NODE_IDS,
+    DRIVE_NODE_IDS,
+    DRIVE_TICKS_PER_RAD,
+    N_DRIVES,
+    NODE_ORDER,
+    POSE_NODE_ID,
+)
 
 log = structlog.get_logger("youbot_hil.hardware")
 POSE_UNIT_M = 1e-5  #: 0x2100 counts are 10 um (0x2103 = 10000 nm)
@@ -108,7 +115,7 @@ class YoubotCanHardware:
         def work() -> None:
             try:
                 ids = self.master.configure(cancel, lambda s: log.debug("bring-up", step=s))
-                self._result = BringUp(True, "configured", tuple(ids))
+                self._result = BringUp(True, "configured", tuple(ids), self._joint_limits())
             except BringUpError as err:
                 self._result = BringUp(False, str(err))
             except HardwareError as err:
@@ -116,6 +123,16 @@ class YoubotCanHardware:
 
         self._worker = threading.Thread(target=work, name="bring-up", daemon=True)
         self._worker.start()
+
+    def _joint_limits(self) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+        """The arm drives' software position limits in rad, when every arm drive holds a range (min < max)."""
+        got = self.master.position_limits
+        if any(nid not in got or got[nid][0] >= got[nid][1] for nid in ARM_NODE_IDS):
+            return None
+        tpr = [DRIVE_TICKS_PER_RAD[4 + i] for i in range(len(ARM_NODE_IDS))]
+        lo = tuple(got[nid][0] / t for nid, t in zip(ARM_NODE_IDS, tpr, strict=True))
+        hi = tuple(got[nid][1] / t for nid, t in zip(ARM_NODE_IDS, tpr, strict=True))
+        return lo, hi
 
     def bring_up_result(self) -> BringUp | None:
         """The bring-up's outcome once it is over; a success starts a new supervised period."""

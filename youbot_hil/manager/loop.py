@@ -10,6 +10,7 @@ burst. The same loop runs the daemon on real time and the offline runner on simu
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -82,6 +83,8 @@ class ControlLoop:
         self.counters = Counters()
         self.tracker = Tracker(settings.limits, settings.stream_timeout_s)
         self._truth = truth
+        self.controller_params = settings.controller  #: with the drives' joint limits once read at bring-up
+        self.joint_limits_from = "config"  #: or "drives (0x607D)", once read at bring-up
         self.controller = TaskSpaceController(settings.controller, self.period, truth)
         self.identities: tuple[NodeIdentity, ...] = ()
         self.k = 0
@@ -223,7 +226,7 @@ class ControlLoop:
             elif isinstance(it, Reset) and self.lifecycle.state in (State.FAULT, State.INACTIVE):
                 self._begin_configuring("reset")
             elif isinstance(it, SelectController) and self.lifecycle.state is not State.ACTIVE:
-                params = self.s.controller.model_copy(update={"name": it.name})
+                params = self.controller_params.model_copy(update={"name": it.name})
                 self.controller = TaskSpaceController(params, self.period, self._truth)
                 self.reporter.events.put("info", f"controller {it.name} selected", detail={"controller": it.name})
             elif isinstance(it, Follow) and self.lifecycle.state in (State.ACTIVE, State.INACTIVE):
@@ -257,6 +260,7 @@ class ControlLoop:
             self.lifecycle.to(State.FAULT, f"bring-up failed: {res.reason}")
             return
         self.identities = res.identities
+        self._take_joint_limits(res.joint_limits)
         self.supervisor.arm(now + self.s.arm_grace_s)
         self.tracker.gap()
         self.lifecycle.to(State.INACTIVE, "configured")
@@ -264,6 +268,28 @@ class ControlLoop:
         if not self._ready_sent:
             self.notifier.ready("inactive")
             self._ready_sent = True
+
+    def _take_joint_limits(self, limits: tuple[tuple[float, ...], tuple[float, ...]] | None) -> None:
+        """The drives' own position limits (0x607D, read at bring-up) replace the configured ones."""
+        if limits is None:
+            return
+        act = self.controller_params.actuators
+        lo, hi = limits
+        self.joint_limits_from = "drives (0x607D)"
+        if (tuple(act.joint_min), tuple(act.joint_max)) == (lo, hi):
+            return
+        try:
+            act = act.model_copy(update={"joint_min": lo, "joint_max": hi})
+            act = type(act).model_validate(act.model_dump())
+        except ValueError as err:
+            self.reporter.events.put("warning", f"drive position limits not used: {err}", detail={})
+            return
+        self.controller_params = self.controller_params.model_copy(update={"actuators": act})
+        self.controller = TaskSpaceController(self.controller_params, self.period, self._truth)
+        deg = [[round(math.degrees(x), 1) for x in v] for v in (lo, hi)]
+        self.reporter.events.put(
+            "info", "arm joint limits read from the drives (0x607D)", detail={"min_deg": deg[0], "max_deg": deg[1]}
+        )
 
     def _leave_active(self) -> None:
         self.controller.stop()

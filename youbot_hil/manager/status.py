@@ -56,6 +56,7 @@ class LoopView(Protocol):
     notifier: SdNotifier
     collector: Collector
     identities: tuple[NodeIdentity, ...]
+    joint_limits_from: str
 
 
 def _finite(x: float) -> float | None:
@@ -192,6 +193,11 @@ def status(loop: LoopView) -> Status:
                 }
                 for n in loop.identities
             ],
+            "joint_limits": {
+                "from": loop.joint_limits_from,
+                "min_deg": [round(math.degrees(x), 3) for x in loop.controller.params.actuators.joint_min],
+                "max_deg": [round(math.degrees(x), 3) for x in loop.controller.params.actuators.joint_max],
+            },
         },
         version=__version__,
     )
