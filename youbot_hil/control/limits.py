@@ -93,6 +93,10 @@ class ActuatorParams(BaseModel):
     )
     null_space: NullSpaceParams = NullSpaceParams()
 
+    def with_joint_limits(self, lower: tuple[float, ...], upper: tuple[float, ...]) -> ActuatorParams:
+        """These parameters with the drives' own position limits; ValueError when they do not validate."""
+        return type(self).model_validate({**self.model_dump(), "joint_min": lower, "joint_max": upper})
+
     @model_validator(mode="after")
     def _check(self) -> ActuatorParams:
         if any(v <= 0.0 for v in (*self.speed_max, *self.accel_max)):

@@ -273,23 +273,18 @@ class ControlLoop:
         """The drives' own position limits (0x607D, read at bring-up) replace the configured ones."""
         if limits is None:
             return
-        act = self.controller_params.actuators
-        lo, hi = limits
         self.joint_limits_from = "drives (0x607D)"
-        if (tuple(act.joint_min), tuple(act.joint_max)) == (lo, hi):
-            return
         try:
-            act = act.model_copy(update={"joint_min": lo, "joint_max": hi})
-            act = type(act).model_validate(act.model_dump())
+            act = self.controller_params.actuators.with_joint_limits(*limits)
         except ValueError as err:
             self.reporter.events.put("warning", f"drive position limits not used: {err}", detail={})
             return
-        self.controller_params = self.controller_params.model_copy(update={"actuators": act})
-        self.controller = TaskSpaceController(self.controller_params, self.period, self._truth)
-        deg = [[round(math.degrees(x), 1) for x in v] for v in (lo, hi)]
-        self.reporter.events.put(
-            "info", "arm joint limits read from the drives (0x607D)", detail={"min_deg": deg[0], "max_deg": deg[1]}
-        )
+        if act != self.controller_params.actuators:
+            self.controller_params = self.controller_params.model_copy(update={"actuators": act})
+            self.controller = TaskSpaceController(self.controller_params, self.period, self._truth)
+            deg = [[round(math.degrees(x), 1) for x in v] for v in limits]
+            detail = {"min_deg": deg[0], "max_deg": deg[1]}
+            self.reporter.events.put("info", "arm joint limits read from the drives (0x607D)", detail=detail)
 
     def _leave_active(self) -> None:
         self.controller.stop()
