@@ -39,6 +39,19 @@ def test_feedforward_beats_paper_mode(paper_runs: dict[str, float]) -> None:
     assert run_offline(OfflineSpec(controller=ff)).metrics.rms_error_mm < 0.5 * paper_runs["stkf"]
 
 
+def _feedforward(name: str) -> float:
+    p = ControllerParams(name=name)  # type: ignore[arg-type]
+    ff = p.model_copy(update={"smc": p.smc.model_copy(update={"mode": "feedforward"})})
+    return run_offline(OfflineSpec(controller=ff)).metrics.rms_error_mm
+
+
+def test_feedforward_stkf_near_the_true_oracle_and_a_frozen_estimate_is_not() -> None:
+    """Where the estimate matters (feedforward), the bound the STKF meets is one a dead estimator fails."""
+    oracle, stkf, frozen = _feedforward("oracle_true"), _feedforward("stkf"), _feedforward("frozen")
+    assert stkf <= 1.5 * oracle
+    assert frozen > 1.5 * oracle  # J_hat(0) of the probe, never updated
+
+
 def test_offline_cli_json_and_plot(tmp_path: Path) -> None:
     fig = tmp_path / "fig4.png"
     out = subprocess.run(
