@@ -57,7 +57,7 @@ def test_quiet_on_a_good_estimate() -> None:
     m = _watch(f, J, 2000, rng)
     assert m.verdict == "ok"
     assert m.failing_windows == 0
-    assert m.alignment > 0.99
+    assert 0.95 < m.alignment < 1.05
     lo, hi = m.nis_bounds
     assert lo < m.nis_window < hi
 
@@ -99,20 +99,21 @@ def test_unexcited_is_no_verdict() -> None:
 
 
 def _offline_run(
-    on_cycle: offline.CycleHook, mode: str = "feedforward", duration: float = 20.0
+    on_cycle: offline.CycleHook, mode: str = "feedforward", duration: float = 20.0, noise: float = 0.0
 ) -> offline.OfflineResult:
     p = ControllerParams()
     p = p.model_copy(update={"smc": p.smc.model_copy(update={"mode": mode})})
     spec = sim_offline.OfflineSpec(controller=p)
     cfg = sim_offline.daemon_config(p, spec.rate_hz)
     clock = offline.SimClock()
-    hw = SimulatedYoubot(Plant(spec.plant, YoubotKinematics()), clock, cfg.period)
+    hw = SimulatedYoubot(Plant(spec.plant, YoubotKinematics()), clock, cfg.period, noise)
     circle = sim_offline.circle_setpoint(spec.circle)
     return offline.run(cfg.manager(), hw, clock, circle, duration, on_cycle=on_cycle)
 
 
-@pytest.mark.parametrize("mode", ["paper", "feedforward"])
-def test_no_false_alarm_on_the_paper_circle(mode: str) -> None:
+@pytest.mark.parametrize(("mode", "noise"), [("paper", 0.0), ("feedforward", 0.0), ("feedforward", 5e-4)])
+def test_no_false_alarm_on_the_paper_circle(mode: str, noise: float) -> None:
+    """Nothing fails on a good run, also with a pose 25x noisier than the default sensor spec."""
     verdicts: list[str] = []
     last_n = [0]
 
@@ -122,9 +123,11 @@ def test_no_false_alarm_on_the_paper_circle(mode: str) -> None:
             verdicts.append(m.verdict)
         last_n[0] = m._n
 
-    res = _offline_run(hook, mode)
+    res = _offline_run(hook, mode, noise=noise)
     assert len(verdicts) >= 15
-    assert not [v for v in verdicts if v in FAILING]
+    failing = [v for v in verdicts if v in FAILING]
+    # noiseless: no window fails; at 0.5 mm a slow window's gain is noisy: one may, never three in a row
+    assert len(failing) <= (0 if noise == 0.0 else 2), verdicts
     assert verdicts[-10:] == ["ok"] * 10  # consistent once the approach is over
     assert not [e for e in res.events if e.get("reason") == "reprobe"]
 

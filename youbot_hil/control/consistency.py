@@ -14,9 +14,11 @@ windows of N samples the estimator used (frozen and refused samples do not count
   robot has lambda_k = 1 on nearly every steady step; one whose estimate does not move (a dead
   update) keeps finding its innovations too large, and its covariance inflation (lambda, the
   adapted R) can make even the NIS look normal: the fading share does not.
-- Alignment: sum y^T (J_hat omega) / sqrt(sum |y|^2 sum |J_hat omega|^2), the cosine between
-  the motion the estimate predicted and the motion measured: J J_hat^+ positive definite in the
-  excited directions keeps it near 1; a wrong J_hat drives the tool the wrong way and it falls.
+- Alignment: sum y^T p / sum p^T p with p = J_hat omega, the gain of the motion measured on
+  the motion the estimate predicted (a regression slope: the sensor's noise in y averages out of
+  the numerator, where a cosine would fall with the noise alone): J J_hat^+ positive definite in
+  the excited directions keeps it near 1; a J_hat that drives the tool the wrong way makes it
+  negative.
 - Excitation: the eigenvalues of the window's mean omega omega^T. Without motion nothing can be
   judged: the window is "unexcited", neither good nor bad.
 
@@ -66,7 +68,9 @@ class ConsistencyParams(BaseModel):
         description="the chi-square bounds are widened by this factor: the innovations are neither white "
         "nor Gaussian (pose quantum, the Jacobian's own drift along the path)",
     )
-    min_alignment: float = Field(0.5, ge=-1.0, le=1.0, description="a window below this cosine is misaligned")
+    min_alignment: float = Field(
+        0.5, ge=-1.0, le=1.0, description="a window whose measured/predicted motion gain is below this is misaligned"
+    )
     min_excitation: float = Field(
         1e-4, ge=0.0, description="largest eigenvalue of mean omega omega^T below which a window is unexcited"
     )
@@ -85,9 +89,9 @@ class ConsistencyMonitor:
         lo, hi = chi2_mean_bounds(M_TASK, p.window)
         self.nis_bounds = (lo / p.nis_tolerance, hi * p.nis_tolerance)
         self._ww = np.zeros((N_JOINT, N_JOINT))
-        # the window's sums y.p, y.y, p.p and NIS, in place: Python float accumulators would be new
+        # the window's sums y.p, p.p and NIS, in place: Python float accumulators would be new
         # objects every sample, and the allocation check (bench step) would see their count move
-        self._sums = np.zeros(4)
+        self._sums = np.zeros(3)
         self._outer = np.empty((N_JOINT, N_JOINT))
         self.reset()
 
@@ -96,7 +100,7 @@ class ConsistencyMonitor:
         self.verdict: Verdict = "pending"
         self.failing_windows = 0
         self.nis_window = math.nan  #: mean NIS of the last complete window (NaN: none or no S)
-        self.alignment = math.nan  #: cosine of predicted and measured motion, last window
+        self.alignment = math.nan  #: gain of measured on predicted motion, last window (1: right)
         self.excitation = (math.nan, math.nan)  #: min, max eigenvalue of mean omega omega^T, last window
         self.fading = math.nan  #: share of the last window's samples with lambda > 1
         self._clear()
@@ -122,10 +126,9 @@ class ConsistencyMonitor:
         pa, pb, pc = predicted.tolist()
         sums = self._sums
         sums[0] += a * pa + b * pb + c * pc
-        sums[1] += a * a + b * b + c * c
-        sums[2] += pa * pa + pb * pb + pc * pc
+        sums[1] += pa * pa + pb * pb + pc * pc
         if math.isfinite(nis):
-            sums[3] += nis
+            sums[2] += nis
             self._n_nis += 1
         if lam > 1.0:
             self._faded += 1
@@ -141,9 +144,8 @@ class ConsistencyMonitor:
         p = self.params
         eig = np.linalg.eigvalsh(self._ww / self._n)  # once per window: 8x8, about 10 us
         self.excitation = (float(eig[0]), float(eig[-1]))
-        yp, yy, pp, nis_sum = self._sums.tolist()
-        denom = math.sqrt(yy * pp)
-        self.alignment = yp / denom if denom > 0.0 else math.nan
+        yp, pp, nis_sum = self._sums.tolist()
+        self.alignment = yp / pp if pp > 0.0 else math.nan
         self.fading = self._faded / self._n
         self.nis_window = nis_sum / self._n_nis if self._n_nis >= p.window // 2 else math.nan
         lo, hi = self.nis_bounds

@@ -69,7 +69,7 @@ class STKFParams(BaseModel):
         0.002, ge=0.0, lt=1.0, description="D1: d of the Sage-Husa update of R (0: R stays as specified)"
     )
     r_bounds: tuple[float, float] = Field(
-        (0.01, 100.0), description="D1: R stays within these multiples of the specified R"
+        (0.01, 1000.0), description="D1: R stays within these multiples of the specified R"
     )
     softening: float = Field(6.0, ge=1.0, description="D1: beta in N_k = V_k - H Q H^T - beta R (eq. 11)")
     omega_min: float = Field(1e-3, ge=0.0, description="D2: freeze below this ||omega||")

@@ -150,7 +150,7 @@ class EstimatorTelemetry(Wire):
     consistency: Consistency = Field("pending", description="the consistency monitor's verdict on its last window")
     nis_window: float | None = Field(None, description="mean NIS of the last window (chi-square(3): near 3)")
     alignment: float | None = Field(
-        None, description="cosine of the motion J_hat predicted and the motion measured, last window"
+        None, description="gain of the motion measured on the motion J_hat predicted, last window (1: right)"
     )
     excitation: tuple[float | None, float | None] = Field(
         (None, None), description="min, max eigenvalue of the last window's mean omega omega^T"
