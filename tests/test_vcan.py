@@ -35,7 +35,7 @@ IN_VM = os.environ.get("YOUBOT_HIL_VM") == "1"
 RATE = 10.0 if IN_VM else 200.0
 PERIOD = 1.0 / RATE
 HB_MS = 3000 if IN_VM else 400
-MISSING = 30 if IN_VM else 60
+MISSING = 60  # cycles; in the VM (10 Hz) 6 s: TCG under host load starves the loop for seconds (cpu_wait)
 POSE_FAULT = 5.0 if IN_VM else 0.5
 POSE_HOLD = 0.5 if IN_VM else 0.05
 MARGIN = 2.0 if IN_VM else 0.25  # one stall of the platform on top of a limit
