@@ -48,8 +48,8 @@ class Broyden(EstimatorStatus):
     def __init__(self, params: BroydenParams | None = None, J0: Array | None = None) -> None:
         self.params = params or BroydenParams()
         super().__init__()
-        self.nis = 0.0  #: v^T v / sigma2 of the last sample (the gate's statistic)
-        self.sigma2 = self.params.var0
+        self.nis = 0.0  #: v^T v / r of the last sample (the gate's statistic)
+        self.r = self.params.var0
         self._gate = OutlierGate(self.params.nis_gate, self.params.nis_persist, self.params.gate_hold)
         if J0 is not None:
             self.reset(J0)
@@ -59,7 +59,7 @@ class Broyden(EstimatorStatus):
         self.J[...] = J0
         self.frozen = True
         self.rejected = 0
-        self.sigma2 = self.params.var0
+        self.r = self.params.var0
         self._gate.reset()
 
     def update(self, omega: Array, y: Array) -> None:
@@ -73,9 +73,9 @@ class Broyden(EstimatorStatus):
         v = self.innovation
         np.subtract(y, self.J @ omega, out=v)
         vv = float(v @ v)
-        self.nis = vv / self.sigma2
+        self.nis = vv / self.r
         if not self._gate.admit(self.nis):  # D9, as in the STKF
             self.rejected += 1
             return
-        self.sigma2 = max(p.var_floor, (1.0 - p.var_weight) * self.sigma2 + p.var_weight * vv / M_TASK)
+        self.r = max(p.var_floor, (1.0 - p.var_weight) * self.r + p.var_weight * vv / M_TASK)
         self.J += np.multiply.outer(v, omega * (p.alpha / (ww + p.mu)))

@@ -19,8 +19,10 @@ windows of N samples the estimator used (frozen and refused samples do not count
   the numerator, where a cosine would fall with the noise alone): J J_hat^+ positive definite in
   the excited directions keeps it near 1; a J_hat that drives the tool the wrong way makes it
   negative.
-- Excitation: the eigenvalues of the window's mean omega omega^T. Without motion nothing can be
-  judged: the window is "unexcited", neither good nor bad.
+- Excitation: the eigenvalues of the window's mean omega omega^T, and the predicted motion against
+  the estimator's noise R: the gain above has a standard error sqrt(R / sum p^T p) from the noise
+  alone. Below max_gain_error's worth of motion (a robot holding still, moving only to answer the
+  noise) nothing can be judged: the window is "unexcited", neither good nor bad.
 
 fail_windows failing windows in a row are a sustained failure: the controller re-probes J_hat.
 Pure arithmetic, no I/O; the 8x8 sum is the only per-sample matrix work (about 2 us).
@@ -77,6 +79,12 @@ class ConsistencyParams(BaseModel):
     max_fading: float = Field(
         0.25, gt=0.0, le=1.0, description="a window with lambda > 1 on more than this share of samples fails"
     )
+    max_gain_error: float = Field(
+        0.1,
+        gt=0.0,
+        description="a window is judged only when the noise alone leaves the alignment gain this uncertain "
+        "(standard error sqrt(R / sum p^T p)) or less: holding still, nothing is judged",
+    )
     fail_windows: int = Field(3, ge=1, description="failing windows in a row that make a sustained failure")
     reprobe: bool = Field(True, description="re-probe J_hat (and hold) on a sustained failure")
 
@@ -89,9 +97,9 @@ class ConsistencyMonitor:
         lo, hi = chi2_mean_bounds(M_TASK, p.window)
         self.nis_bounds = (lo / p.nis_tolerance, hi * p.nis_tolerance)
         self._ww = np.zeros((N_JOINT, N_JOINT))
-        # the window's sums y.p, p.p and NIS, in place: Python float accumulators would be new
+        # the window's sums y.p, p.p, NIS and the noise variance, in place: Python float accumulators would be new
         # objects every sample, and the allocation check (bench step) would see their count move
-        self._sums = np.zeros(3)
+        self._sums = np.zeros(4)
         self._outer = np.empty((N_JOINT, N_JOINT))
         self.reset()
 
@@ -108,6 +116,7 @@ class ConsistencyMonitor:
     def _clear(self) -> None:
         self._n = 0
         self._n_nis = 0
+        self._n_noise = 0
         self._sums[...] = 0.0
         self._faded = 0
         self._ww[...] = 0.0
@@ -117,8 +126,11 @@ class ConsistencyMonitor:
         """fail_windows failing windows in a row."""
         return self.failing_windows >= self.params.fail_windows
 
-    def observe(self, omega: Array, y: Array, predicted: Array, nis: float, lam: float = 1.0) -> bool:
-        """One sample the estimator used: omega(k), y(k), J_hat(k) omega(k) before the update, NIS, lambda.
+    def observe(
+        self, omega: Array, y: Array, predicted: Array, nis: float, lam: float = 1.0, noise: float = math.nan
+    ) -> bool:
+        """One sample the estimator used: omega(k), y(k), J_hat(k) omega(k) before the update, NIS,
+        lambda, and the estimator's noise variance of y per axis (its R; NaN: unknown).
 
         Returns True when this sample completed a window (the verdict is new).
         """
@@ -130,6 +142,9 @@ class ConsistencyMonitor:
         if math.isfinite(nis):
             sums[2] += nis
             self._n_nis += 1
+        if math.isfinite(noise):
+            sums[3] += noise
+            self._n_noise += 1
         if lam > 1.0:
             self._faded += 1
         self._ww += np.multiply.outer(omega, omega, out=self._outer)
@@ -144,13 +159,16 @@ class ConsistencyMonitor:
         p = self.params
         eig = np.linalg.eigvalsh(self._ww / self._n)  # once per window: 8x8, about 10 us
         self.excitation = (float(eig[0]), float(eig[-1]))
-        yp, pp, nis_sum = self._sums.tolist()
+        yp, pp, nis_sum, noise_sum = self._sums.tolist()
+        noise = noise_sum / self._n_noise if self._n_noise else 0.0
         self.alignment = yp / pp if pp > 0.0 else math.nan
         self.fading = self._faded / self._n
         self.nis_window = nis_sum / self._n_nis if self._n_nis >= p.window // 2 else math.nan
         lo, hi = self.nis_bounds
         verdict: Verdict
-        if self.excitation[1] < p.min_excitation:
+        # the gain's standard error from the noise alone is sqrt(r / sum p^T p): below the motion
+        # that makes it max_gain_error, the window says nothing (a robot holding still, noise-driven)
+        if self.excitation[1] < p.min_excitation or pp * p.max_gain_error**2 < noise:
             verdict = "unexcited"
         elif not self.alignment >= p.min_alignment:  # NaN (no motion measured) counts as misaligned
             verdict = "misaligned"

@@ -216,7 +216,11 @@ class TaskSpaceController:
         if est.frozen or est.rejected != rejected:
             return False  # a sample the estimator did not use says nothing about it
         m = self.monitor
-        return m.observe(omega_measured, self.y, self._predicted, est.nis, est.lam) and m.sustained and m.params.reprobe
+        return (
+            m.observe(omega_measured, self.y, self._predicted, est.nis, est.lam, est.r)
+            and m.sustained
+            and m.params.reprobe
+        )
 
     def _reprobe(self) -> None:
         """Drop J_hat and probe again where the tool is (the tracker holds afterwards)."""

@@ -30,6 +30,7 @@ class JacobianEstimator(Protocol):
     frozen: bool  #: True when the last update was skipped for lack of excitation
     rejected: int  #: samples refused as outliers since the last reset (0 where not applicable)
     nis: float  #: v^T S^-1 v of the last sample (NaN for an estimator without S)
+    r: float  #: its variance of the noise on y per axis, (m/s)^2 (NaN where it keeps none)
 
     def reset(self, J0: Array) -> None:
         """Restart from the initial estimate J0 (3x8)."""
@@ -49,3 +50,4 @@ class EstimatorStatus:
         self.frozen = True
         self.rejected = 0
         self.nis = math.nan
+        self.r = math.nan
