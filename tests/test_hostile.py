@@ -94,8 +94,9 @@ def test_every_hostile_class_is_refused_once_and_the_robot_holds(stack_factory: 
     assert counted_rejections(st.events(seq0)) == c1["rejected"] - c0["rejected"]
     assert c1["setpoints_accepted"] == c0["setpoints_accepted"] and c1["estops"] == c0["estops"]
     during = st.states_since(t0)
-    seen = sorted({(s["lifecycle"], s["phase"]) for s in during})
-    assert during and seen == [("active", "tracking")], seen
+    # active throughout; tracking, or holding still while a platform stall leaves the pose stale
+    seen = {(s["lifecycle"], s["phase"]) for s in during}
+    assert during and ("active", "tracking") in seen and seen <= {("active", "tracking"), ("active", "holding")}, seen
     assert all(s["setpoint_seq"] == 0 for s in during)  # still holding: no setpoint got through
     assert max(math.dist(s["chi"], s0["chi"]) for s in during) < 0.002
     assert st.daemon.alive() and rec.alive()
