@@ -34,7 +34,7 @@ pytestmark = [pytest.mark.vcan, pytest.mark.slow]
 IN_VM = os.environ.get("YOUBOT_HIL_VM") == "1"
 RATE = 10.0 if IN_VM else 200.0
 PERIOD = 1.0 / RATE
-HB_MS = 3000 if IN_VM else 400
+HB_MS = 5000 if IN_VM else 400  # the VM: TCG under load has stalled the daemon past 3 s (EMCY 0x8130 at a drive)
 MISSING = 60  # cycles; in the VM (10 Hz) 6 s: TCG under host load starves the loop for seconds (cpu_wait)
 POSE_FAULT = 5.0 if IN_VM else 0.5
 POSE_HOLD = 0.5 if IN_VM else 0.05
