@@ -172,15 +172,15 @@ def test_circle_tracked_then_estop_then_reset_and_activate(vstack: Stack) -> Non
         st.activate_and_track(TRACKING)
         t_start = time.time()
         r = cli(st, "setpoint", "circle", "--laps", "1", "--duration", "20")
-        assert r.returncode == 0, r.stderr
         time.sleep(28.0)  # the approach (4-6 s) and one lap
         lifecycle = wait_until(st.status_or_none, STARTUP, "the daemon's status")["lifecycle"]
-        if IN_VM and attempt == 1 and lifecycle == "fault":
+        if IN_VM and attempt == 1 and lifecycle == "fault":  # (the setpoint may have been refused for it)
             # a TCG stall of seconds tripped a supervision limit (the other scenarios test those): once more
             print("\nVM: a supervision fault during the lap under TCG, the scenario once more")
             st.cmd("reset")
             st.wait_lifecycle("inactive", STARTUP)
             continue
+        assert r.returncode == 0, r.stderr
         break
     # the estop from this test's own session: the time the put left it is the time the command was
     # given (a CLI process takes about 30 s just to start under TCG; test_zenoh covers the CLI's cmd)
