@@ -32,13 +32,7 @@ def _record(args: argparse.Namespace) -> int:
     except ConfigError as err:
         print(err, file=sys.stderr)
         return 2
-    from youbot_hil.infra.zenoh_session import check_endpoint
-
-    try:
-        for ep in args.connect or []:
-            check_endpoint(ep)
-    except ValueError as err:
-        print(f"youbot-hil record: --connect {err}", file=sys.stderr)
+    if not _endpoints_ok("record", "--connect", args.connect):
         return 2
     if args.chunk_s <= 0 or args.split_mb < 0 or args.split_s < 0:
         print("youbot-hil record: --chunk-s must be > 0, --split-mb and --split-s >= 0", file=sys.stderr)
@@ -167,7 +161,7 @@ def _replay(args: argparse.Namespace) -> int:
     import can
 
     from youbot_hil.infra.canbus import open_bus
-    from youbot_hil.infra.zenoh_session import SessionError, check_endpoint, open_session
+    from youbot_hil.infra.zenoh_session import SessionError, open_session
     from youbot_hil.record.reader import Recording, RecordingFormatError
     from youbot_hil.record.recorder import connect_config
     from youbot_hil.record.replay import replay
@@ -178,11 +172,7 @@ def _replay(args: argparse.Namespace) -> int:
     if args.rate < 0:
         print(f"youbot-hil replay: --rate {args.rate:g}: must be >= 0 (0: as fast as possible)", file=sys.stderr)
         return 2
-    try:
-        for ep in args.zenoh_connect or []:
-            check_endpoint(ep)
-    except ValueError as err:
-        print(f"youbot-hil replay: --zenoh-connect {err}", file=sys.stderr)
+    if not _endpoints_ok("replay", "--zenoh-connect", args.zenoh_connect):
         return 2
     try:  # the file first: nothing is connected to for a file that is not a recording
         Recording(Path(args.file)).check()
@@ -317,3 +307,16 @@ def register(sub: Any) -> None:
     e.add_argument("--candump", default=None, metavar="FILE", help="the same as --format candump -o FILE")
     e.add_argument("--interface", default="can0", help="candump: the interface name on each line")
     e.set_defaults(func=_export)
+
+
+def _endpoints_ok(tool: str, flag: str, endpoints: list[str] | None) -> bool:
+    """Every Zenoh endpoint given well-formed; else one line on stderr (the caller exits 2)."""
+    from youbot_hil.infra.zenoh_session import check_endpoint
+
+    try:
+        for ep in endpoints or []:
+            check_endpoint(ep)
+    except ValueError as err:
+        print(f"youbot-hil {tool}: {flag} {err}", file=sys.stderr)
+        return False
+    return True
