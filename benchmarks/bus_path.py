@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from youbot_hil.evaluation.topology import Topology, free_port, wait_until
+from youbot_hil.evaluation.topology import Topology, free_port, start_tracking
 from youbot_hil.infra import procfs
 from youbot_hil.tools.client import ToolClient
 
@@ -83,10 +83,7 @@ def run_one(v: Variant, rate: float, seconds: float, workdir: Path) -> dict[str,
         topo.start_daemon()
         topo.start_recorder(workdir / "bench.mcap")
         with ToolClient("bench", [topo.z_daemon], timeout_s=5.0) as tool:
-            wait_until(lambda: tool.status_field("lifecycle") == "inactive", 60, "the daemon inactive")
-            tool.command("activate")
-            tool.setpoint({"kind": "circle", "radius": 0.5, "height": 0.55, "laps": 1000, "duration": 20_000})
-            wait_until(lambda: tool.status_field("phase") == "tracking", 60, "tracking")
+            start_tracking(tool, {"kind": "circle", "radius": 0.5, "height": 0.55, "laps": 1000, "duration": 20_000})
             time.sleep(1.0)  # past the start of tracking
             procs = {p.name: p.pid for p in topo.procs}
             c0 = tool.status()["counters"]

@@ -239,6 +239,12 @@ class Emulator:
             t = self._phys_t
             for d in drives:
                 d.update(t)
+            if plant.at_rest():
+                # nothing moves and nothing is told to: the world stays as it is until the next event
+                # (every state change of a drive is one): the whole interval in one exact piece
+                plant.advance(now - t)
+                self._phys_t = now
+                break
             plant.step(dt)
             self._phys_t = t + dt
         for node in self.nodes.values():

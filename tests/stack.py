@@ -199,12 +199,14 @@ class Stack:
             return None
 
     def activate_and_track(self, timeout: float = 20.0) -> None:
-        """activate, then wait for the probe to finish (phase tracking)."""
-        self.cmd("activate")
-        self.wait_lifecycle("active", 5)
+        """activate, then wait for the probe to finish (phase tracking) in a cycle after the activate.
+
+        Only states of cycles after the put count: a test process that lags behind the telemetry
+        (a VM) may still be reading the states of an activation before this one.
+        """
+        t0 = self.cmd("activate")
 
         def tracking() -> bool:
-            s = self.last_state()
-            return s is not None and s["phase"] == "tracking"
+            return any(s["lifecycle"] == "active" and s["phase"] == "tracking" for s in self.states_since(t0))
 
         wait_until(tracking, timeout, "phase tracking after the probe")

@@ -96,3 +96,34 @@ def test_the_true_jacobian_includes_wheel_slip_and_payload() -> None:
     loaded.set_payload(1.0)
     assert loaded.chi()[2] < chi_before[2] - 0.02  # the arm droops: the tool point goes down
     assert _finite_difference_jacobian_check(loaded) < 1e-3
+
+
+def test_the_emulator_steps_physics_only_while_something_moves(monkeypatch: pytest.MonkeyPatch) -> None:
+    """At rest a catch-up of any length is one exact no-op piece; a moving joint is stepped at physics_hz."""
+    import uuid
+
+    import can
+
+    from firmware_sim.config import EmulatorConfig
+    from firmware_sim.emulator import Emulator
+
+    now = [100.0]
+    bus = can.Bus(interface="virtual", channel=f"plant-{uuid.uuid4().hex}")
+    try:
+        emu = Emulator(EmulatorConfig(physics_hz=1000.0), bus, clock=lambda: now[0])
+        emu.start()
+        steps: list[float] = []
+        real_step = emu.plant.step
+        monkeypatch.setattr(emu.plant, "step", lambda dt: (steps.append(dt), real_step(dt)))
+        angle0 = emu.plant.state.angle.copy()
+        now[0] += 2.0
+        emu.poll(0.0)
+        assert steps == []  # two seconds at rest: no step of 1 ms
+        assert np.array_equal(emu.plant.state.angle, angle0)
+        assert emu.plant.state.t == pytest.approx(2.0)  # the world's time still went on
+        emu.plant.state.velocity[5] = 0.3  # a joint still turning (a drive switched off mid-motion)
+        now[0] += 0.05
+        emu.poll(0.0)
+        assert 49 <= len(steps) <= 50 and emu.plant.state.angle[5] > angle0[5]  # 1 ms steps while it moves
+    finally:
+        bus.shutdown()

@@ -4,7 +4,7 @@ firmware-sim, youbot-hil run and youbot-hil record run on vcan0 and are driven w
 tools and fault injections; each scenario is checked from the MCAP recording (the raw CAN
 frames and the events in it), and reports the time from the fault to the first quick-stop
 frame on the bus against its configured limit. Runs natively where the kernel has vcan, else
-inside a VM (tests/vcan_tier.py); in the VM (YOUBOT_HIL_VM=1) the stack runs at 10 Hz with
+inside a VM (tests/vcan_tier.py); in the VM (YOUBOT_HIL_VM=1) the stack runs at 5 Hz with
 wide limits: TCG emulation is 10-35x slower and its timing means nothing (docs/notes/vcan-vm.md).
 """
 
@@ -32,10 +32,10 @@ from youbot_hil.record.schemas import CAN_TOPIC
 
 pytestmark = [pytest.mark.vcan, pytest.mark.slow]
 IN_VM = os.environ.get("YOUBOT_HIL_VM") == "1"
-RATE = 10.0 if IN_VM else 200.0
+RATE = 5.0 if IN_VM else 200.0
 PERIOD = 1.0 / RATE
 HB_MS = 5000 if IN_VM else 400  # the VM: TCG under load has stalled the daemon past 3 s (EMCY 0x8130 at a drive)
-MISSING = 60  # cycles; in the VM (10 Hz) 6 s: TCG under host load starves the loop for seconds (cpu_wait)
+MISSING = 30 if IN_VM else 60  # cycles; in the VM (5 Hz) 6 s: TCG under host load starves the loop for seconds
 POSE_FAULT = 5.0 if IN_VM else 0.5
 POSE_HOLD = 0.5 if IN_VM else 0.05
 MARGIN = 2.0 if IN_VM else 0.25  # one stall of the platform on top of a limit
@@ -51,13 +51,13 @@ DAEMON = {
         "enable_timeout_s": 5.0 if IN_VM else 1.0,
     },
     "supervision": {"pdo_missing_cycles": MISSING, "pose_fault_s": POSE_FAULT, "pose_hold_s": POSE_HOLD},
-    # Ts / eps = 0.5 at 10 Hz: the stability limit. At 10 Hz the paper's law lags by 0.1 m (its
-    # error is of the order of eps); the feedforward term keeps it at millimetres (docs/control.md).
-    "controller.smc": {"epsilon": 0.2, "mode": "feedforward"} if IN_VM else {},
+    # Ts / eps = 0.5 at 5 Hz: the stability limit. At 5 Hz the paper's law lags by 0.2 m (its
+    # error is of the order of eps); the feedforward term keeps it small (docs/control.md).
+    "controller.smc": {"epsilon": 0.4, "mode": "feedforward"} if IN_VM else {},
 }
-# in the VM the arm starts bent (well away from the candle singularity): an overrunning 10 Hz
+# in the VM the arm starts bent (well away from the candle singularity): an overrunning 5 Hz
 # loop is a poor controller, and this tier tests fault handling, not tracking quality
-SIM = {"physics_hz": 100.0, "plant": {"initial_theta": [0.0, 0.35, 0.7, 0.5, 0.0]}} if IN_VM else {}
+SIM = {"physics_hz": 10.0, "plant": {"initial_theta": [0.0, 0.35, 0.7, 0.5, 0.0]}} if IN_VM else {}
 STARTUP = 240.0 if IN_VM else 30.0
 TRACKING = 120.0 if IN_VM else 20.0  # activate -> the probe done
 
@@ -100,24 +100,6 @@ def from_inactive(vstack: Stack) -> Stack:
         st.cmd("reset" if lifecycle == "fault" else "deactivate")
     wait_until(lambda: (s := st.status_or_none()) and s["lifecycle"] == "inactive", STARTUP, "lifecycle inactive")
     return st
-
-
-def cli(st: Stack, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [
-            str(BIN / "youbot-hil"),
-            *args,
-            "--robot",
-            st.robot,
-            "--connect",
-            st.z_daemon,
-            "--timeout",
-            "15" if IN_VM else "3",
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
 
 
 def recorded(st: Stack, since: float) -> tuple[list[tuple[float, int, bytes]], list[dict[str, Any]]]:
@@ -171,7 +153,12 @@ def test_circle_tracked_then_estop_then_reset_and_activate(vstack: Stack) -> Non
     for attempt in (1, 2):
         st.activate_and_track(TRACKING)
         t_start = time.time()
-        r = cli(st, "setpoint", "circle", "--laps", "1", "--duration", "20")
+        # from this test's own session, as a remote tool would: a CLI process would take a vCPU for
+        # about 30 s just to start under TCG and starve the stack (test_zenoh covers the CLI's setpoint)
+        seq = 1000 + attempt
+        seen = st.event_seq()
+        st.put("setpoint", {"seq": seq, "target": {"kind": "circle", "laps": 1, "duration": 20}})
+        answer = st.wait_event(lambda e, s=seq: (e.get("detail") or {}).get("seq") == s, 30, "the answer", seen)
         time.sleep(28.0)  # the approach (4-6 s) and one lap
         lifecycle = wait_until(st.status_or_none, STARTUP, "the daemon's status")["lifecycle"]
         if IN_VM and attempt == 1 and lifecycle == "fault":  # (the setpoint may have been refused for it)
@@ -180,7 +167,7 @@ def test_circle_tracked_then_estop_then_reset_and_activate(vstack: Stack) -> Non
             st.cmd("reset")
             st.wait_lifecycle("inactive", STARTUP)
             continue
-        assert r.returncode == 0, r.stderr
+        assert answer["kind"] != "rejected", answer
         break
     # the estop from this test's own session: the time the put left it is the time the command was
     # given (a CLI process takes about 30 s just to start under TCG; test_zenoh covers the CLI's cmd)
@@ -204,12 +191,14 @@ def test_circle_tracked_then_estop_then_reset_and_activate(vstack: Stack) -> Non
         f"{covered:.0f} degrees covered"
     )
     assert covered > 300
-    # natively at 200 Hz: millimetres; in the VM an overrunning 10 Hz loop lags, the check is functional
+    # natively at 200 Hz: millimetres; in the VM an overrunning 5 Hz loop lags, the check is functional
     assert rms < (0.25 if IN_VM else 0.01)
     tq = first_quick_stop([f for f in frames if f[0] >= t_estop])
     assert tq is not None and tq - t_estop <= PERIOD + MARGIN
     print(f"estop -> first quick stop {1e3 * (tq - t_estop):.0f} ms (one cycle: {1e3 * PERIOD:.0f} ms)")
-    assert cli(st, "cmd", "reset").returncode == 0
+    seen = st.event_seq()
+    st.cmd("reset")
+    st.wait_event(lambda e: e["kind"] == "lifecycle" and e.get("reason") == "reset", 30, "the reset", seen)
     st.wait_lifecycle("inactive", STARTUP)
     st.activate_and_track(TRACKING)
 
@@ -325,4 +314,4 @@ def test_recorder_sigkilled_old_file_recovers_new_one_starts(vstack: Stack) -> N
     assert json.loads(inspect.stdout)["complete"] is True
     new = old.with_name("after.mcap")
     st.topo.start_recorder(new, ["--chunk-s", "0.5"])
-    wait_until(lambda: new.exists() and new.stat().st_size > 10_000, 60 if IN_VM else 15, "the new recording")
+    wait_until(lambda: new.exists() and new.stat().st_size > 10_000, STARTUP if IN_VM else 15, "the new recording")

@@ -10,6 +10,7 @@ it; it is never skipped silently. The exit code is pytest's.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -39,7 +40,15 @@ def main(args: list[str]) -> int:
         )
         return 0
     print(f"vcan tier: in a VM ({why_vm}); native not possible: {why_native}", flush=True)
-    with tempfile.TemporaryDirectory(prefix="vcan-tier-") as rw:
+    # VCAN_TIER_KEEP=1 keeps the guest's folder (daemon logs, pytest's tmp) for a post-mortem
+    keep = os.environ.get("VCAN_TIER_KEEP") == "1"
+    with (
+        contextlib.nullcontext(tempfile.mkdtemp(prefix="vcan-tier-"))
+        if keep
+        else tempfile.TemporaryDirectory(prefix="vcan-tier-") as rw
+    ):
+        if keep:
+            print(f"vcan tier: keeping {rw}", flush=True)
         cmd = " ".join(pytest[1:]).replace("-m pytest", "-m pytest --basetemp " + rw + "/pytest", 1)
         res = run_in_vm(
             f"{sys.executable} {cmd}",

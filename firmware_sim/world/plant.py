@@ -116,6 +116,10 @@ class Plant:
                 )
             )
 
+    def at_rest(self) -> bool:
+        """Every drive stands and is told to stand: an interval of any length changes nothing."""
+        return not (self.state.velocity.any() or self.target.any())
+
     def step(self, dt: float) -> None:
         """Advance the world by dt (the emulator's physics step; the same exact integration)."""
         self.advance(dt)

@@ -31,7 +31,7 @@ import numpy as np
 import zenoh
 
 from youbot_hil.bench.floor import Beside
-from youbot_hil.evaluation.topology import YOUBOT_HIL, Topology, wait_until
+from youbot_hil.evaluation.topology import YOUBOT_HIL, Topology, start_tracking
 from youbot_hil.infra import procfs, realtime
 from youbot_hil.infra.stats import percentiles
 from youbot_hil.tools.client import ToolClient
@@ -77,9 +77,7 @@ def one_run(seconds: float, attack: bool, workdir: Path) -> dict[str, Any]:
         topo.start_daemon()
         topo.start_recorder(workdir / "run.mcap")
         with ToolClient("hostile", [topo.z_daemon], timeout_s=5.0) as tool:
-            wait_until(lambda: tool.status_field("lifecycle") == "inactive", 60, "the daemon inactive")
-            tool.command("activate")
-            wait_until(lambda: tool.status_field("phase") == "tracking", 60, "tracking")
+            start_tracking(tool)
             time.sleep(1.0)
             states = tool.session.declare_subscriber(tool.keys.state, zenoh.handlers.RingChannel(1 << 20))
             before = tool.status()

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from youbot_hil.bench.floor import Beside
-from youbot_hil.evaluation.topology import Topology, wait_until
+from youbot_hil.evaluation.topology import Topology, start_tracking
 from youbot_hil.infra import procfs
 from youbot_hil.infra.stats import percentiles
 from youbot_hil.manager.attribution import CAUSES
@@ -54,12 +54,9 @@ def run(
         if recorder:
             topo.start_recorder(tmp / "bench.mcap")
         with ToolClient("bench", [topo.z_daemon], timeout_s=5.0) as tool:
-            wait_until(lambda: tool.status_field("lifecycle") == "inactive", 60, "the daemon inactive")
             states: list[dict[str, Any]] = []
             timing: list[dict[str, Any]] = []
-            tool.command("activate")
-            tool.setpoint({"kind": "circle", "radius": 0.5, "height": 0.55, "laps": 1000, "duration": 20_000})
-            wait_until(lambda: tool.status_field("phase") == "tracking", 60, "tracking")
+            start_tracking(tool, {"kind": "circle", "radius": 0.5, "height": 0.55, "laps": 1000, "duration": 20_000})
             procs = {p.name: p for p in topo.procs}
             start = {n: procfs.sample(p.pid) for n, p in procs.items()}
             rss_series: dict[str, list[tuple[float, float]]] = {n: [] for n in procs}

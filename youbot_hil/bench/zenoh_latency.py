@@ -21,7 +21,7 @@ import numpy as np
 import zenoh
 
 from youbot_hil.bench.bus_observer import BusObserver
-from youbot_hil.evaluation.topology import Topology, wait_until
+from youbot_hil.evaluation.topology import Topology, start_tracking
 from youbot_hil.infra.stats import percentiles
 from youbot_hil.tools.client import ToolClient
 
@@ -41,9 +41,7 @@ def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Pat
         rpdos = BusObserver(topo.bus)
         try:
             with ToolClient("bench", [topo.z_daemon], timeout_s=5.0) as tool:
-                wait_until(lambda: tool.status_field("lifecycle") == "inactive", 60, "the daemon inactive")
-                tool.command("activate")
-                wait_until(lambda: tool.status_field("phase") == "tracking", 60, "tracking")
+                start_tracking(tool)
                 states = tool.session.declare_subscriber(tool.keys.state, zenoh.handlers.RingChannel(1_000_000))
                 pub = tool.session.declare_publisher(
                     tool.keys.setpoint,

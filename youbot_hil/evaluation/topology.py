@@ -20,9 +20,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from youbot_hil.infra.canbus import parse_bus_spec
+
+if TYPE_CHECKING:
+    from youbot_hil.tools.client import ToolClient
 
 #: the commands, as this interpreter runs them: wherever pip put the scripts (a venv, --user, a
 #: system prefix), ``python -m`` finds the same installation
@@ -305,3 +308,12 @@ class Topology:
         order = [p for p in reversed(self.procs) if p.name != "record"] + [p for p in self.procs if p.name == "record"]
         for p in order:
             p.stop()
+
+
+def start_tracking(tool: ToolClient, setpoint: dict[str, Any] | None = None, timeout: float = 60.0) -> None:
+    """The benches' start: the daemon inactive, activate, the setpoint if any, then the probe done."""
+    wait_until(lambda: tool.status_field("lifecycle") == "inactive", timeout, "the daemon inactive")
+    tool.command("activate")
+    if setpoint is not None:
+        tool.setpoint(setpoint)
+    wait_until(lambda: tool.status_field("phase") == "tracking", timeout, "tracking")
