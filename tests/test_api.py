@@ -23,7 +23,7 @@ import zenoh
 from tests.stack import BIN, Stack, wait_until
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.record.schemas import model_schema, models_by_key
-from youbot_hil.tools import api_doc
+from youbot_hil.tools import api_doc, api_examples, api_keys
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "zenoh_circle.py"
@@ -37,9 +37,9 @@ def test_the_committed_api_doc_is_the_generated_one() -> None:
 
 
 def test_every_example_is_valid_for_its_model_and_its_channel_schema() -> None:
-    docs = {d.suffix: d for d in api_doc.key_docs()}
-    examples = api_doc.examples()
-    models = models_by_key(Keys(api_doc.ROBOT))
+    docs = {d.suffix: d for d in api_keys.key_docs()}
+    examples = api_examples.examples()
+    models = models_by_key(Keys(api_keys.ROBOT))
     assert {d.suffix for d in docs.values() if d.model is not None} == set(examples)
     for suffix, shown in examples.items():
         model = docs[suffix].model
@@ -81,12 +81,12 @@ class Tap:
         assert stack.session is not None
         self.root = stack.keys.root
         self._sub = stack.session.declare_subscriber(f"{self.root}/**", zenoh.handlers.RingChannel(100_000))
-        self.seen: dict[str, set[api_doc.Qos]] = {}
+        self.seen: dict[str, set[api_keys.Qos]] = {}
 
-    def drain(self) -> dict[str, set[api_doc.Qos]]:
+    def drain(self) -> dict[str, set[api_keys.Qos]]:
         while (s := self._sub.try_recv()) is not None:
             name = str(s.priority).rsplit(".", 1)[-1], str(s.congestion_control).rsplit(".", 1)[-1]  # Priority.DATA
-            qos = api_doc.Qos(*name, bool(s.express))
+            qos = api_keys.Qos(*name, bool(s.express))
             self.seen.setdefault(str(s.key_expr).removeprefix(f"{self.root}/"), set()).add(qos)
         return self.seen
 
@@ -127,7 +127,7 @@ def test_the_example_client_drives_the_robot_with_the_documented_qos(stack: Stac
         seen = tap.drain()
     finally:
         tap.close()
-    for suffix, qos in api_doc.QOS.items():
+    for suffix, qos in api_keys.QOS.items():
         if suffix in seen:  # sim/event only when a fault is injected
             assert seen[suffix] == {qos}, (suffix, seen[suffix], qos)
     assert {"cmd", "setpoint", "telemetry/state", "telemetry/estimator", "telemetry/timing", "event"} <= set(seen)

@@ -36,9 +36,10 @@ from youbot_hil.evaluation.topology import free_port, wait_until
 from youbot_hil.infra.zenoh_session import ZenohConfig, json_encoding, open_session
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import EstimatorTelemetry, StateTelemetry
+from youbot_hil.record.channel_writer import MAX_EXTRA_KEYS
 from youbot_hil.record.inspect import inspect
 from youbot_hil.record.reader import Recording
-from youbot_hil.record.recorder import MAX_EXTRA_KEYS, connect_config, status_key
+from youbot_hil.record.recorder import connect_config, status_key
 from youbot_hil.record.replay import replay
 from youbot_hil.record.schemas import CAN_TOPIC, INVALID_TOPIC, LOG_TOPIC, CanFrame, InvalidPayload
 

@@ -21,9 +21,12 @@ from youbot_hil.infra.settings import DATA_DIR as CONFIG_DIR
 from youbot_hil.infra.zenoh_session import ZenohConfig, build_config
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import EstimatorTelemetry, Event, Setpoint, schemas
+from youbot_hil.record.channel_writer import Recorder
 from youbot_hil.record.export import candump_line
 from youbot_hil.record.reader import Recording, RecordingFormatError
-from youbot_hil.record.recorder import Inbox, Recorder, RecorderLoop, RecordOptions, StopRequest, status_key
+from youbot_hil.record.record_options import RecordOptions
+from youbot_hil.record.recorder import status_key
+from youbot_hil.record.recorder_loop import Inbox, RecorderLoop, StopRequest
 from youbot_hil.record.schemas import (
     ANY_JSON_SCHEMA,
     CAN_TOPIC,

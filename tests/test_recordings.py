@@ -21,9 +21,9 @@ from tests.stack import Stack, wait_until
 from tests.test_record_units import FRAMES
 from youbot_hil.cli.main import main as cli_main
 from youbot_hil.protocol.keys import Keys
+from youbot_hil.record.channel_writer import Recorder
 from youbot_hil.record.export import FORMATS, SUFFIXES, export_can
 from youbot_hil.record.reader import Recording
-from youbot_hil.record.recorder import Recorder
 from youbot_hil.record.schemas import CAN_TOPIC, INVALID_TOPIC, LOG_TOPIC
 from youbot_hil.record.sink import McapSink
 

@@ -23,7 +23,8 @@ def _file_error(err: Exception) -> str:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from youbot_hil.record.recorder import RecordOptions, run
+    from youbot_hil.record.record_options import RecordOptions
+    from youbot_hil.record.recorder import run
     from youbot_hil.system.config import ConfigError, load_daemon_config
 
     config_path = Path(args.config) if args.config else None

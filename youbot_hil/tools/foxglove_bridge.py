@@ -48,7 +48,9 @@ from youbot_hil.infra.settings import data_file
 from youbot_hil.infra.zenoh_session import SessionError, open_session
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import StateTelemetry
-from youbot_hil.record.recorder import Recorder, StopRequest, WallClock, connect_config
+from youbot_hil.record.channel_writer import Recorder, WallClock
+from youbot_hil.record.recorder import connect_config
+from youbot_hil.record.recorder_loop import StopRequest
 from youbot_hil.record.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING
 from youbot_hil.record.sink import ChannelDef
 from youbot_hil.tools import robot_description as rd
