@@ -24,6 +24,9 @@ class State(enum.Enum):
     FINALIZED = "finalized"
 
 
+#: configured, so SYNC and the PDOs run: the states in which the loop reads and writes the drives
+SYNC_STATES: tuple[State, ...] = (State.INACTIVE, State.ACTIVE, State.FAULT)
+
 ALLOWED: dict[State, frozenset[State]] = {
     State.UNCONFIGURED: frozenset({State.CONFIGURING, State.FINALIZED}),
     State.CONFIGURING: frozenset({State.INACTIVE, State.FAULT, State.FINALIZED}),

@@ -10,7 +10,6 @@ burst. The same loop runs the daemon on real time and the offline runner on simu
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -18,7 +17,7 @@ from typing import Any
 import numpy as np
 import structlog
 
-from youbot_hil.control.controller import Phase, TaskSpaceController
+from youbot_hil.control.controller import Phase
 from youbot_hil.control.estimator import Array
 from youbot_hil.control.tracking import Note, Tracker
 from youbot_hil.hardware.interface import DriveCommand, Hardware, HardwareError, NodeIdentity
@@ -26,6 +25,7 @@ from youbot_hil.infra.clock import SystemClock
 from youbot_hil.infra.sdnotify import SdNotifier
 from youbot_hil.manager.attribution import Attribution
 from youbot_hil.manager.collector import Collector
+from youbot_hil.manager.controller_setup import ControllerSetup, Truth
 from youbot_hil.manager.inputs import (
     Activate,
     Deactivate,
@@ -37,7 +37,7 @@ from youbot_hil.manager.inputs import (
     Reset,
     SelectController,
 )
-from youbot_hil.manager.lifecycle import Lifecycle, State
+from youbot_hil.manager.lifecycle import SYNC_STATES, Lifecycle, State
 from youbot_hil.manager.reporter import Outbound, Reporter
 from youbot_hil.manager.settings import Clock, ManagerSettings
 from youbot_hil.manager.status import Counters, publish_telemetry, status_json
@@ -45,11 +45,7 @@ from youbot_hil.manager.supervisor import Supervisor
 from youbot_hil.manager.timing import LoopStats
 
 log = structlog.get_logger("youbot_hil.loop")
-SYNC_STATES = (State.INACTIVE, State.ACTIVE, State.FAULT)
 SERVE_GUARD_S = 0.0003  #: stop serving the bus this long before the deadline, then sleep to it exactly
-
-
-Truth = Callable[[], Array]
 
 
 class ControlLoop:
@@ -82,10 +78,8 @@ class ControlLoop:
         self.collector = Collector(settings.loop.gc_managed, self.attribution.gc)
         self.counters = Counters()
         self.tracker = Tracker(settings.limits, settings.stream_timeout_s)
-        self._truth = truth
-        self.controller_params = settings.controller  #: with the drives' joint limits once read at bring-up
-        self.joint_limits_from = "config"  #: or "drives (0x607D)", once read at bring-up
-        self.controller = TaskSpaceController(settings.controller, self.period, truth)
+        self.setup = ControllerSetup(settings.controller, self.period, truth)
+        self.controller = self.setup.build()
         self.identities: tuple[NodeIdentity, ...] = ()
         self.k = 0
         self.last_wake = 0.0
@@ -226,9 +220,7 @@ class ControlLoop:
             elif isinstance(it, Reset) and self.lifecycle.state in (State.FAULT, State.INACTIVE):
                 self._begin_configuring("reset")
             elif isinstance(it, SelectController) and self.lifecycle.state is not State.ACTIVE:
-                params = self.controller_params.model_copy(update={"name": it.name})
-                self.controller = TaskSpaceController(params, self.period, self._truth)
-                self.reporter.events.put("info", f"controller {it.name} selected", detail={"controller": it.name})
+                self.controller = self.setup.select(it.name, self.reporter.events)
             elif isinstance(it, Follow) and self.lifecycle.state in (State.ACTIVE, State.INACTIVE):
                 tracking = self.controller.phase is Phase.TRACKING and self.lifecycle.state is State.ACTIVE
                 started = self.tracker.offer(it.setpoint, now, self.hw.feedback.chi, tracking)
@@ -260,7 +252,7 @@ class ControlLoop:
             self.lifecycle.to(State.FAULT, f"bring-up failed: {res.reason}")
             return
         self.identities = res.identities
-        self._take_joint_limits(res.joint_limits)
+        self.controller = self.setup.take_joint_limits(res.joint_limits, self.reporter.events) or self.controller
         self.supervisor.arm(now + self.s.arm_grace_s)
         self.tracker.gap()
         self.lifecycle.to(State.INACTIVE, "configured")
@@ -268,23 +260,6 @@ class ControlLoop:
         if not self._ready_sent:
             self.notifier.ready("inactive")
             self._ready_sent = True
-
-    def _take_joint_limits(self, limits: tuple[tuple[float, ...], tuple[float, ...]] | None) -> None:
-        """The drives' own position limits (0x607D, read at bring-up) replace the configured ones."""
-        if limits is None:
-            return
-        self.joint_limits_from = "drives (0x607D)"
-        try:
-            act = self.controller_params.actuators.with_joint_limits(*limits)
-        except ValueError as err:
-            self.reporter.events.put("warning", f"drive position limits not used: {err}", detail={})
-            return
-        if act != self.controller_params.actuators:
-            self.controller_params = self.controller_params.model_copy(update={"actuators": act})
-            self.controller = TaskSpaceController(self.controller_params, self.period, self._truth)
-            deg = [[round(math.degrees(x), 1) for x in v] for v in limits]
-            detail = {"min_deg": deg[0], "max_deg": deg[1]}
-            self.reporter.events.put("info", "arm joint limits read from the drives (0x607D)", detail=detail)
 
     def _leave_active(self) -> None:
         self.controller.stop()

@@ -17,6 +17,7 @@ from youbot_hil.control.tracking import Tracker
 from youbot_hil.hardware.interface import Hardware, NodeIdentity
 from youbot_hil.infra.sdnotify import SdNotifier
 from youbot_hil.manager.collector import Collector
+from youbot_hil.manager.controller_setup import ControllerSetup
 from youbot_hil.manager.inputs import Inputs
 from youbot_hil.manager.lifecycle import Lifecycle, State
 from youbot_hil.manager.reporter import Outbound, Reporter
@@ -56,7 +57,7 @@ class LoopView(Protocol):
     notifier: SdNotifier
     collector: Collector
     identities: tuple[NodeIdentity, ...]
-    joint_limits_from: str
+    setup: ControllerSetup
 
 
 def _finite(x: float) -> float | None:
@@ -199,7 +200,7 @@ def status(loop: LoopView) -> Status:
                 for n in loop.identities
             ],
             "joint_limits": {
-                "from": loop.joint_limits_from,
+                "from": loop.setup.joint_limits_from,
                 "min_deg": [round(math.degrees(x), 3) for x in loop.controller.params.actuators.joint_min],
                 "max_deg": [round(math.degrees(x), 3) for x in loop.controller.params.actuators.joint_max],
             },
