@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Install what tests/test_deploy.py needs that pip cannot: systemd-analyze (to verify the units
+# Install what tests/test_deploy_*.py need that pip cannot: systemd-analyze (to verify the units
 # offline), systemd-sysusers (the install test's system user), the systemd-networkd and udevadm
 # binaries (their key tables check the .network/.netdev and .link files), iproute2 and kmod (the
 # units' ExecStart binaries), and shellcheck (the deploy scripts). Installing udev on a machine that

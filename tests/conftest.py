@@ -1,4 +1,4 @@
-"""Shared fixtures: the process stack of tests/stack.py."""
+"""Shared fixtures: the process stack of tests/stack.py, and a dry install for the deployment tests."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.deploy_helpers import run_install
 from tests.stack import Stack
 
 
@@ -37,3 +38,11 @@ def demo_summary(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
             if "the daemon faulted" not in str(err):
                 raise
     return demo(tmp_path_factory.mktemp("demo"), duration=8.0, laps=1.0, progress=False)
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A dry install (no venv) into a temporary root."""
+    root = tmp_path_factory.mktemp("root")
+    run_install("--no-venv", root=root)
+    return root
