@@ -12,6 +12,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, get_args
 
@@ -24,6 +25,12 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for an answer")
     p.add_argument("--user", default=None, help="Zenoh user (usrpwd authentication)")
     p.add_argument("--password-file", type=Path, default=None)
+
+
+def _runs(p: argparse.ArgumentParser, fn: Callable[[argparse.Namespace], int]) -> None:
+    """p, with the options every tool takes, runs fn (through _guard)."""
+    _common(p)
+    p.set_defaults(func=lambda a: _guard(fn, a))
 
 
 def _client(a: argparse.Namespace) -> Any:
@@ -270,21 +277,17 @@ def register(sub: Any) -> None:
     cm = sub.add_parser("cmd", help="activate, deactivate, estop, reset, controller NAME")
     cm.add_argument("command", choices=get_args(CommandName))
     cm.add_argument("name", nargs="?", choices=get_args(ControllerChoice), help="with controller")
-    _common(cm)
-    cm.set_defaults(func=lambda a: _guard(_cmd, a))
+    _runs(cm, _cmd)
 
     st = sub.add_parser("status", help="the daemon's lifecycle, faults, counters and config")
     st.add_argument("--json", action="store_true")
-    _common(st)
-    st.set_defaults(func=lambda a: _guard(_status, a))
+    _runs(st, _status)
 
     wa = sub.add_parser("watch", help="a live table of state and timing")
     wa.add_argument("--seconds", type=float, default=None, help="stop after this long")
     wa.add_argument("--count", type=int, default=0, help="stop after this many messages")
-    _common(wa)
-    wa.set_defaults(func=lambda a: _guard(_watch, a))
+    _runs(wa, _watch)
 
     fl = sub.add_parser("fleet", help="every robot alive on the network")
     fl.add_argument("--json", action="store_true")
-    _common(fl)
-    fl.set_defaults(func=lambda a: _guard(_fleet, a))
+    _runs(fl, _fleet)

@@ -22,6 +22,7 @@ from youbot_hil.evaluation.analysis import last_lap, tracking_metrics
 from youbot_hil.evaluation.history import recorded_run
 from youbot_hil.evaluation.topology import Topology, wait_until
 from youbot_hil.infra.stats import percentiles
+from youbot_hil.protocol.messages import CircleSetpoint
 from youbot_hil.record.reader import Recording
 from youbot_hil.tools.client import ToolClient, ToolError
 
@@ -57,14 +58,10 @@ def run(spec: CircleRun, progress: Progress | None = None) -> dict[str, Any]:
     }
     topo = Topology(spec.workdir / "logs", spec.robot, spec.bus, cfg, spec.sim_cfg)
     mcap = spec.workdir / "run.mcap"
-    circle = {
-        "kind": "circle",
-        "center": [0.0, 0.0],
-        "radius": spec.radius,
-        "height": spec.height,
-        "laps": spec.laps,
-        "duration": spec.duration,
-    }
+    # not validated here: the daemon validates every setpoint, and its refusal is what the run reports
+    circle = CircleSetpoint.model_construct(
+        radius=spec.radius, height=spec.height, laps=spec.laps, duration=spec.duration
+    ).model_dump(mode="json")
     late: list[float] = []
     truth_load: list[float] = []
     layout: dict[str, Any] | None = None
