@@ -27,7 +27,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from benchmarks import accuracy, alloc, bus_path, limits, report
 from firmware_sim.evaluation import evaluate
-from youbot_hil.bench import hostile, loop, scale, step, zenoh_latency
+from youbot_hil.bench import hostile, loop_timing, scale, step, zenoh_latency
 from youbot_hil.bench import record as record_bench
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -68,19 +68,19 @@ def _firmware_sim_bench(seconds: float) -> dict[str, Any]:
 
 def _loop_matrix(quick: bool) -> dict[str, Any]:
     if quick:
-        return {"runs": [loop.run(rate=200.0, seconds=15.0, recorder=True)]}
+        return {"runs": [loop_timing.run(rate=200.0, seconds=15.0, recorder=True)]}
     runs = []
     for rate in (100.0, 200.0):
         for fifo in (False, True):
             for rec in (True, False):
-                runs.append(loop.run(rate=rate, seconds=60.0, fifo=fifo, recorder=rec))
+                runs.append(loop_timing.run(rate=rate, seconds=60.0, fifo=fifo, recorder=rec))
     highest = None
     for rate in (250.0, 300.0, 333.0):
-        r = loop.run(rate=rate, seconds=30.0, recorder=True)
+        r = loop_timing.run(rate=rate, seconds=30.0, recorder=True)
         runs.append(r)
         if r["jitter_ratio_p50"] <= 1.5 and r["jitter_ratio_p99"] <= 1.5 and r["lost_pdos"] == 0:
             highest = rate
-    long = loop.run(rate=200.0, seconds=600.0, recorder=True)  # memory over 10 minutes
+    long = loop_timing.run(rate=200.0, seconds=600.0, recorder=True)  # memory over 10 minutes
     return {"runs": runs, "highest_rate_that_holds": highest, "ten_minutes": long}
 
 

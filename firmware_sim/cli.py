@@ -137,7 +137,7 @@ def _serve(argv: Sequence[str]) -> int:
     from firmware_sim.config import load_emulator_config
     from firmware_sim.serve import serve
     from youbot_hil.infra import logs
-    from youbot_hil.infra.settings import ConfigError
+    from youbot_hil.infra.config_files import ConfigError
 
     p = Parser(prog="firmware-sim", description="serve the simulated youBot on a CAN bus")
     p.add_argument("--can", default=None, help="socketcan:CHANNEL | socketcand://HOST:PORT | virtual:NAME")

@@ -13,9 +13,9 @@ from pydantic import Field
 
 from firmware_sim.world.plant import PlantParams
 from youbot_hil.infra.canbus import CanConfig
+from youbot_hil.infra.config_files import ConfigPath, Section, data_file, load_config
 from youbot_hil.infra.eds_paths import DriveEds, PoseEds
 from youbot_hil.infra.logs import LoggingConfig
-from youbot_hil.infra.settings import ConfigPath, Section, data_file, load_config
 from youbot_hil.infra.zenoh_session import ZenohConfig
 
 

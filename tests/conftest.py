@@ -29,7 +29,7 @@ def stack_factory(tmp_path: Path) -> Iterator[type[Stack]]:
 @pytest.fixture(scope="session")
 def demo_summary(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     """One short demo (one lap in 8 s) for the session: its summary, with its recording and figure."""
-    from youbot_hil.evaluation.demo import demo
+    from youbot_hil.evaluation.demo_run import demo
 
     for _ in range(2):  # once more only when a stall of this shared machine faulted the daemon
         try:

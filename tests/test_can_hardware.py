@@ -17,7 +17,7 @@ import can
 import numpy as np
 import pytest
 
-from youbot_hil.hardware.interface import DriveCommand
+from youbot_hil.hardware.interface import DriveCommand, HardwareError
 from youbot_hil.hardware.youbot_can import YoubotCanHardware
 from youbot_hil.protocol.canopen import SYNC_COB
 from youbot_hil.protocol.cia402 import CMD_DISABLE_OPERATION, CMD_ENABLE_OPERATION, CMD_QUICK_STOP
@@ -191,3 +191,26 @@ def test_writes_walk_the_drives_and_send_velocities_only_when_enabled(rig: tuple
     assert all(cw == CMD_DISABLE_OPERATION and v == 0 for cw, v in hold)  # towards Switched On, standing
     stop = rpdos(DriveCommand.STOP)
     assert all(cw == CMD_QUICK_STOP and v == 0 for cw, v in stop)  # an estop: quick stop first
+
+
+def test_a_reset_counts_send_errors_anew(rig: tuple[YoubotCanHardware, Nodes], monkeypatch: pytest.MonkeyPatch) -> None:
+    """ENOBUFS faulted the robot; the operator fixed the queue and reset: the old errors must not count again."""
+    hw, _ = rig
+    real = hw.frames.command
+
+    def full(cw: list[int], target: list[int]) -> None:
+        raise HardwareError("send RPDOs: transmit queue full (ENOBUFS)", transient=True)
+
+    monkeypatch.setattr(hw.frames, "command", full)
+    for _ in range(5):
+        hw.write(DriveCommand.HOLD, np.zeros(8))
+    assert hw.feedback.tx_error_cycles == 5  # what the supervisor faults on
+    monkeypatch.setattr(hw.frames, "command", real)
+    hw.begin_bring_up()  # the reset (no nodes answer here: it only has to start)
+    try:
+        assert hw.feedback.tx_error_cycles == 0
+        monkeypatch.setattr(hw.frames, "command", full)
+        hw.write(DriveCommand.HOLD, np.zeros(8))
+        assert hw.feedback.tx_error_cycles == 1  # one new error is one, not six
+    finally:
+        hw.cancel_bring_up()

@@ -17,7 +17,7 @@ from mcap.writer import Writer
 
 from tests.stack import BIN
 from youbot_hil.evaluation.topology import free_port
-from youbot_hil.infra.settings import data_file
+from youbot_hil.infra.config_files import data_file
 
 #: an endpoint nobody listens on, for the whole module
 NOBODY = f"tcp/127.0.0.1:{free_port()}"

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from youbot_hil.infra.settings import DATA_DIR as CONFIG_DIR
+from youbot_hil.infra.config_files import DATA_DIR as CONFIG_DIR
 from youbot_hil.system.config import ConfigError, DaemonConfig, load_daemon_config
 
 

@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from tests.deploy_helpers import DAEMON_TOMLS, ETC, REPO, cli_exe, write
-from youbot_hil.infra.settings import data_file
+from youbot_hil.infra.config_files import data_file
 
 
 @pytest.mark.parametrize("name", DAEMON_TOMLS)

@@ -28,7 +28,7 @@ from websockets.sync.client import ClientConnection, connect
 from firmware_sim.world.kinematics import YoubotKinematics
 from tests.stack import Stack, wait_until
 from youbot_hil.evaluation.topology import YOUBOT_HIL, free_port
-from youbot_hil.infra.settings import data_file
+from youbot_hil.infra.config_files import data_file
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import StateTelemetry
 from youbot_hil.record.schemas import FOXGLOVE_LOG, LOG_TOPIC, model_schema, schema_name

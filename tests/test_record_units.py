@@ -16,8 +16,8 @@ import pytest
 import zenoh
 from pydantic import BaseModel, ValidationError
 
+from youbot_hil.infra.config_files import DATA_DIR as CONFIG_DIR
 from youbot_hil.infra.events import EventLog, event_publisher
-from youbot_hil.infra.settings import DATA_DIR as CONFIG_DIR
 from youbot_hil.infra.zenoh_session import ZenohConfig, build_config
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import EstimatorTelemetry, Event, Setpoint, schemas

@@ -11,7 +11,7 @@ import pytest
 
 from firmware_sim.faults import load_scenario
 from tests.stack import BIN, Stack, wait_until
-from youbot_hil.infra.settings import DATA_DIR as CONFIG_DIR
+from youbot_hil.infra.config_files import DATA_DIR as CONFIG_DIR
 
 pytestmark = pytest.mark.slow
 

@@ -11,7 +11,6 @@ wide limits: TCG emulation is 10-35x slower and its timing means nothing (docs/n
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import os
 import shutil
@@ -23,15 +22,18 @@ from typing import Any
 
 import pytest
 
-from tests.stack import BIN, Stack, wait_until
+from tests.stack import Stack, wait_until
 from youbot_hil.evaluation.topology import vcan_available
 from youbot_hil.protocol.cia402 import CMD_QUICK_STOP
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS
+from youbot_hil.record.inspect import inspect
 from youbot_hil.record.reader import Recording
+from youbot_hil.record.recover import recover
 from youbot_hil.record.schemas import CAN_TOPIC
 
-pytestmark = [pytest.mark.vcan, pytest.mark.slow]
 IN_VM = os.environ.get("YOUBOT_HIL_VM") == "1"
+# in the VM the first scenario's setup boots the stack (about 4 minutes under TCG)
+pytestmark = [pytest.mark.vcan, pytest.mark.slow, pytest.mark.timeout(900 if IN_VM else 300)]
 RATE = 5.0 if IN_VM else 200.0
 PERIOD = 1.0 / RATE
 HB_MS = 5000 if IN_VM else 400  # the VM: TCG under load has stalled the daemon past 3 s (EMCY 0x8130 at a drive)
@@ -39,8 +41,12 @@ MISSING = 30 if IN_VM else 60  # cycles; in the VM (5 Hz) 6 s: TCG under host lo
 POSE_FAULT = 5.0 if IN_VM else 0.5
 POSE_HOLD = 0.5 if IN_VM else 0.05
 MARGIN = 2.0 if IN_VM else 0.25  # one stall of the platform on top of a limit
+# In the VM the loop thread and the emulator run SCHED_FIFO (as deployed, and as a bench whose
+# drives a busy host never starves): the guest's two vCPUs are shared with the recorder, this test
+# process and the CLI processes it starts, and a burst of theirs starved the drives' replies for
+# seconds under TCG (PDOs missing, pose stale). Natively (2 shared cores of a CI runner) they stay normal.
 DAEMON = {
-    "loop": {"rate_hz": RATE, "sched_fifo": False, "mlockall": False},
+    "loop": {"rate_hz": RATE, "sched_fifo": IN_VM, "mlockall": False},
     "canopen": {
         "node_heartbeat_timeout_ms": HB_MS,
         "drive_master_timeout_ms": HB_MS,
@@ -57,7 +63,7 @@ DAEMON = {
 }
 # in the VM the arm starts bent (well away from the candle singularity): an overrunning 5 Hz
 # loop is a poor controller, and this tier tests fault handling, not tracking quality
-SIM = {"physics_hz": 10.0, "plant": {"initial_theta": [0.0, 0.35, 0.7, 0.5, 0.0]}} if IN_VM else {}
+SIM = {"physics_hz": 10.0, "sched_fifo": True, "plant": {"initial_theta": [0.0, 0.35, 0.7, 0.5, 0.0]}} if IN_VM else {}
 STARTUP = 240.0 if IN_VM else 30.0
 TRACKING = 120.0 if IN_VM else 20.0  # activate -> the probe done
 
@@ -198,8 +204,8 @@ def test_circle_tracked_then_estop_then_reset_and_activate(vstack: Stack) -> Non
     print(f"estop -> first quick stop {1e3 * (tq - t_estop):.0f} ms (one cycle: {1e3 * PERIOD:.0f} ms)")
     seen = st.event_seq()
     st.cmd("reset")
-    st.wait_event(lambda e: e["kind"] == "lifecycle" and e.get("reason") == "reset", 30, "the reset", seen)
-    st.wait_lifecycle("inactive", STARTUP)
+    # reset from inactive: the states say inactive before it too, so its end is the lifecycle event
+    st.wait_event(lambda e: e["kind"] == "lifecycle" and e.get("reason") == "configured", STARTUP, "the reset", seen)
     st.activate_and_track(TRACKING)
 
 
@@ -302,16 +308,12 @@ def test_recorder_sigkilled_old_file_recovers_new_one_starts(vstack: Stack) -> N
     rec.popen.wait(10)
     old = st.recording  # type: ignore[attr-defined]
     fixed = old.with_name("recovered.mcap")
-    r = subprocess.run(
-        [str(BIN / "youbot-hil"), "mcap", "recover", str(old), str(fixed)], capture_output=True, text=True, check=False
-    )
-    assert r.returncode == 0, r.stderr
+    # recover and inspect in this process (the code of `youbot-hil mcap recover` and `inspect`, whose
+    # CLIs test_record covers): a CLI process takes a vCPU for about 30 s just to start under TCG
+    recover(old, fixed)
     last = max(m.log_time for m in Recording(fixed).messages()) / 1e9
     assert t_kill - last < 2.0  # at most about a second lost (chunk 0.5 s)
-    inspect = subprocess.run(
-        [str(BIN / "youbot-hil"), "inspect", str(fixed), "--json"], capture_output=True, text=True, check=True
-    )
-    assert json.loads(inspect.stdout)["complete"] is True
+    assert inspect(fixed)["complete"] is True
     new = old.with_name("after.mcap")
     st.topo.start_recorder(new, ["--chunk-s", "0.5"])
     wait_until(lambda: new.exists() and new.stat().st_size > 10_000, STARTUP if IN_VM else 15, "the new recording")

@@ -64,9 +64,9 @@ def _bench(args: argparse.Namespace) -> int:
 
         result = step.run(steps=args.steps)
     elif args.what == "loop":
-        from youbot_hil.bench import loop
+        from youbot_hil.bench import loop_timing
 
-        result = loop.run(
+        result = loop_timing.run(
             rate=args.rate, seconds=args.seconds, fifo=args.fifo, recorder=not args.no_recorder, bus=args.can
         )
     elif args.what == "zenoh":

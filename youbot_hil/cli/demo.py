@@ -10,7 +10,7 @@ from typing import Any
 
 
 def _demo(a: argparse.Namespace) -> int:
-    from youbot_hil.evaluation.demo import demo
+    from youbot_hil.evaluation.demo_run import demo
     from youbot_hil.tools.client import ToolError
 
     if not (a.duration > 0 and a.laps > 0):

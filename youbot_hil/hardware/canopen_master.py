@@ -20,8 +20,8 @@ from canopen import objectdictionary as odmod
 from pydantic import Field, model_validator
 
 from youbot_hil.hardware.interface import NodeIdentity
+from youbot_hil.infra.config_files import Section, data_file
 from youbot_hil.infra.eds_paths import DriveEds, PoseEds
-from youbot_hil.infra.settings import Section, data_file
 from youbot_hil.protocol.canopen import NMT_COB, RPDO_BASE, TPDO_BASE, NmtCommand, Send, SendOnlyNetwork
 from youbot_hil.protocol.eds import DRIVE_OBJECTS, POSE_OBJECTS, load_eds
 from youbot_hil.protocol.pdo import DRIVE_RPDOS, DRIVE_TPDOS, POSE_TPDOS

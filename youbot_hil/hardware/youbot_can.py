@@ -27,7 +27,7 @@ from youbot_hil.hardware.interface import BringUp, DriveCommand, Feedback, Hardw
 from youbot_hil.hardware.odometry import Odometry
 from youbot_hil.infra.canbus import CanConfig
 from youbot_hil.infra.clock import sleep_until
-from youbot_hil.infra.settings import Section
+from youbot_hil.infra.config_files import Section
 from youbot_hil.protocol.canopen import NmtCommand
 from youbot_hil.protocol.cia402 import CMD_DISABLE_VOLTAGE, CMD_QUICK_STOP
 from youbot_hil.protocol.joint_space import JointSpace
@@ -110,6 +110,9 @@ class YoubotCanHardware:
         """NMT reset, boot-up, SDO configuration and PDO mapping, in a worker thread."""
         self.cancel_bring_up()
         self._result = None
+        # a reset starts counting send errors anew: the ones that faulted the robot were reset with it
+        self._tx_error = False
+        self.feedback.tx_error_cycles = 0
         cancel = self._cancel
 
         def work() -> None:

@@ -23,7 +23,7 @@ from urllib.parse import parse_qs, urlsplit
 import can
 from pydantic import Field, field_validator
 
-from youbot_hil.infra.settings import Section
+from youbot_hil.infra.config_files import Section
 
 Kind = Literal["socketcan", "socketcand", "virtual"]
 Client = Literal["youbot_hub", "python-can"]

@@ -12,7 +12,7 @@ from typing import Annotated
 
 from pydantic import AfterValidator
 
-from youbot_hil.infra.settings import DataPath
+from youbot_hil.infra.config_files import DataPath
 from youbot_hil.protocol.eds import DRIVE_OBJECTS, POSE_OBJECTS, load_eds
 from youbot_hil.protocol.youbot import POSE_NODE_ID
 

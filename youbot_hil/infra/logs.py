@@ -13,7 +13,7 @@ from typing import Literal
 import structlog
 from pydantic import Field
 
-from youbot_hil.infra.settings import Section
+from youbot_hil.infra.config_files import Section
 
 
 class LoggingConfig(Section):

@@ -19,7 +19,7 @@ from typing import Any, Literal
 import zenoh
 from pydantic import Field, field_validator
 
-from youbot_hil.infra.settings import ConfigPath, Section
+from youbot_hil.infra.config_files import ConfigPath, Section
 
 LEASE_MS = 1000
 #: endpoint protocols of eclipse-zenoh, and those whose address is HOST:PORT

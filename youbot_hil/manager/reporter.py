@@ -17,8 +17,8 @@ from typing import Any, Protocol
 from pydantic import Field
 
 from youbot_hil.control.tracking import Note, ProbeDone, Reprobe, Started
+from youbot_hil.infra.config_files import Section
 from youbot_hil.infra.events import SUMMARY_S, EventLog, LimitedEvents, TokenBucket
-from youbot_hil.infra.settings import Section
 from youbot_hil.protocol.inbound import Rejection
 from youbot_hil.protocol.messages import EventKind
 

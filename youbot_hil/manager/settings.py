@@ -13,7 +13,7 @@ from pydantic import Field
 
 from youbot_hil.control.controller import ControllerParams
 from youbot_hil.control.tracking import LimitsConfig
-from youbot_hil.infra.settings import Section
+from youbot_hil.infra.config_files import Section
 from youbot_hil.manager.reporter import TelemetryConfig
 from youbot_hil.manager.supervisor import SupervisionConfig
 

@@ -19,7 +19,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from youbot_hil.hardware.interface import Feedback
-from youbot_hil.infra.settings import Section
+from youbot_hil.infra.config_files import Section
 from youbot_hil.protocol.canopen import NmtState, emcy_name
 from youbot_hil.protocol.cia402 import State as DriveState
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, NODE_ORDER

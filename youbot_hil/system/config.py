@@ -20,8 +20,8 @@ from youbot_hil.control.tracking import LimitsConfig
 from youbot_hil.hardware.canopen_master import CanopenConfig
 from youbot_hil.hardware.youbot_can import DrivesConfig
 from youbot_hil.infra.canbus import CanConfig
+from youbot_hil.infra.config_files import ConfigError, Section, load_config
 from youbot_hil.infra.logs import LoggingConfig
-from youbot_hil.infra.settings import ConfigError, Section, load_config
 from youbot_hil.infra.zenoh_session import ZenohConfig
 from youbot_hil.manager.reporter import TelemetryConfig
 from youbot_hil.manager.settings import LoopConfig, ManagerSettings

@@ -44,7 +44,7 @@ from foxglove.messages import (
     Vector3,
 )
 
-from youbot_hil.infra.settings import data_file
+from youbot_hil.infra.config_files import data_file
 from youbot_hil.infra.zenoh_session import SessionError, open_session
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import StateTelemetry

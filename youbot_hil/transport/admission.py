@@ -19,7 +19,7 @@ import numpy as np
 from pydantic import Field
 
 from youbot_hil.control.tracking import LimitsConfig
-from youbot_hil.infra.settings import Section
+from youbot_hil.infra.config_files import Section
 from youbot_hil.protocol.inbound import Rejection, decode, quoted_key
 from youbot_hil.protocol.messages import CircleSetpoint, Command, PoseSetpoint, Setpoint, WaypointsSetpoint
 
