@@ -139,6 +139,9 @@ def full_collection_ms(repeats: int = 5) -> dict[str, float]:
 
 def run(cycles: int = 2000) -> dict[str, Any]:
     """The daemon's cycle, and the leaking variant in the same run."""
+    # a warm-up run first: the first loop in a process fills one-time caches (numpy's, the interned
+    # strings of first code paths), about 500 blocks over 6000 cycles that a second run no longer keeps
+    measure(Discard(), min(cycles, 2000))
     steady = measure(Discard(), cycles)
     leaky = measure(Keep(), cycles)
     return {
