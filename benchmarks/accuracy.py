@@ -66,6 +66,7 @@ def over_the_bus(quick: bool, workdir: Path | None = None) -> list[dict[str, Any
             ("broyden", "paper", "nominal", []),
             ("fixed_gains", "paper", "nominal", []),
             ("stkf", "paper", "frame loss 1 %", [{"fault": "frame_loss", "value": 0.01}]),
+            ("stkf", "feedforward", "frame loss 1 %", [{"fault": "frame_loss", "value": 0.01}]),
             ("stkf", "paper", "pose dropout 0.2 s", [{"fault": "pose_dropout", "duration_s": 0.2, "at_s": 0.0}]),
         ]
     rows: list[dict[str, Any]] = []
