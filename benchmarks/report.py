@@ -103,6 +103,31 @@ def _section(out: list[str], results: Path, name: str, title: str | None) -> Any
     return doc["result"]
 
 
+def _bus_against_offline(out: list[str], bus: list[dict[str, Any]], offline: dict[str, Any] | None) -> None:
+    """Issue 13's bus goal: the STKF in feedforward over the bus (nominal, 1 % frame loss) within 1.3x
+    of the same controller and mode offline (nominal)."""
+    if offline is None:
+        return
+    ref = next(
+        (
+            r["rms_error_mm"]
+            for r in offline["result"]["rows"]
+            if (r["controller"], r["mode"], r["scenario"]) == ("stkf", "feedforward", "nominal")
+        ),
+        None,
+    )
+    rows = [r for r in bus if (r["controller"], r["mode"]) == ("stkf", "feedforward") and "rms_error_mm" in r]
+    if ref is None or not rows:
+        return
+    ratios = {r["scenario"]: r["rms_error_mm"] / ref for r in rows}
+    said = ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items())
+    held = all(v <= 1.3 for v in ratios.values())
+    out.append(
+        f"\nSTKF in feedforward over the bus against offline (nominal, {ref:.3f} mm; offline has no pose "
+        f"noise, the emulator 0.02 mm): {said}. Goal: within 1.3x: **{'yes' if held else 'no'}**.\n"
+    )
+
+
 def _flat_table(r: dict[str, Any]) -> str:
     """Every scalar field of one result, as a one-row table."""
     return _table([r], [(k, k) for k in r if not isinstance(r[k], (dict, list))], 2)
@@ -440,6 +465,7 @@ def generate(results: Path, docs: Path) -> Path:
                 3,
             )
         )
+        _bus_against_offline(out, res["rows"], _load(results, "accuracy_offline"))
 
     _limits(out, results, img)
 
