@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import math
+import uuid
 
+import can
 import numpy as np
 import pytest
 
+from firmware_sim.config import EmulatorConfig
+from firmware_sim.emulator import Emulator
 from firmware_sim.world.kinematics import YoubotKinematics
 from firmware_sim.world.plant import ARM, Plant, PlantParams
 from youbot_hil.protocol.joint_space import JointSpace
@@ -100,13 +104,6 @@ def test_the_true_jacobian_includes_wheel_slip_and_payload() -> None:
 
 def test_the_emulator_steps_physics_only_while_something_moves(monkeypatch: pytest.MonkeyPatch) -> None:
     """At rest a catch-up of any length is one exact no-op piece; a moving joint is stepped at physics_hz."""
-    import uuid
-
-    import can
-
-    from firmware_sim.config import EmulatorConfig
-    from firmware_sim.emulator import Emulator
-
     now = [100.0]
     bus = can.Bus(interface="virtual", channel=f"plant-{uuid.uuid4().hex}")
     try:

@@ -36,15 +36,15 @@ IN_VM = os.environ.get("YOUBOT_HIL_VM") == "1"
 pytestmark = [pytest.mark.vcan, pytest.mark.slow, pytest.mark.timeout(900 if IN_VM else 300)]
 RATE = 5.0 if IN_VM else 200.0
 PERIOD = 1.0 / RATE
-HB_MS = 5000 if IN_VM else 400  # the VM: TCG under load has stalled the daemon past 3 s (EMCY 0x8130 at a drive)
-MISSING = 30 if IN_VM else 60  # cycles; in the VM (5 Hz) 6 s: TCG under host load starves the loop for seconds
+HB_MS = 5000 if IN_VM else 400  # the VM: TCG has stalled the daemon for seconds
+MISSING = 30 if IN_VM else 60  # cycles; in the VM (5 Hz) 6 s
 POSE_FAULT = 5.0 if IN_VM else 0.5
 POSE_HOLD = 0.5 if IN_VM else 0.05
 MARGIN = 2.0 if IN_VM else 0.25  # one stall of the platform on top of a limit
 # In the VM the loop thread and the emulator run SCHED_FIFO (as deployed, and as a bench whose
-# drives a busy host never starves): the guest's two vCPUs are shared with the recorder, this test
-# process and the CLI processes it starts, and a burst of theirs starved the drives' replies for
-# seconds under TCG (PDOs missing, pose stale). Natively (2 shared cores of a CI runner) they stay normal.
+# drives a busy host never starves): the guest's two vCPUs are shared with the recorder and this
+# test process, and a burst of theirs starved the drives' replies for seconds under TCG (PDOs
+# missing, pose stale; docs/notes/vcan-vm.md). Natively they stay normal.
 DAEMON = {
     "loop": {"rate_hz": RATE, "sched_fifo": IN_VM, "mlockall": False},
     "canopen": {
@@ -156,25 +156,15 @@ def fault_scenario(st: Stack, fault: dict[str, Any], reason: str, limit: float) 
 
 def test_circle_tracked_then_estop_then_reset_and_activate(vstack: Stack) -> None:
     st = vstack
-    for attempt in (1, 2):
-        st.activate_and_track(TRACKING)
-        t_start = time.time()
-        # from this test's own session, as a remote tool would: a CLI process would take a vCPU for
-        # about 30 s just to start under TCG and starve the stack (test_zenoh covers the CLI's setpoint)
-        seq = 1000 + attempt
-        seen = st.event_seq()
-        st.put("setpoint", {"seq": seq, "target": {"kind": "circle", "laps": 1, "duration": 20}})
-        answer = st.wait_event(lambda e, s=seq: (e.get("detail") or {}).get("seq") == s, 30, "the answer", seen)
-        time.sleep(28.0)  # the approach (4-6 s) and one lap
-        lifecycle = wait_until(st.status_or_none, STARTUP, "the daemon's status")["lifecycle"]
-        if IN_VM and attempt == 1 and lifecycle == "fault":  # (the setpoint may have been refused for it)
-            # a TCG stall of seconds tripped a supervision limit (the other scenarios test those): once more
-            print("\nVM: a supervision fault during the lap under TCG, the scenario once more")
-            st.cmd("reset")
-            st.wait_lifecycle("inactive", STARTUP)
-            continue
-        assert answer["kind"] != "rejected", answer
-        break
+    st.activate_and_track(TRACKING)
+    t_start = time.time()
+    # from this test's own session, as a remote tool would: a CLI process would take a vCPU for
+    # about 30 s just to start under TCG and starve the stack (test_zenoh covers the CLI's setpoint)
+    seen = st.event_seq()
+    st.put("setpoint", {"seq": 1001, "target": {"kind": "circle", "laps": 1, "duration": 20}})
+    answer = st.wait_event(lambda e: (e.get("detail") or {}).get("seq") == 1001, 30, "the circle's answer", seen)
+    assert answer["kind"] != "rejected", answer
+    time.sleep(28.0)  # the approach (4-6 s) and one lap
     # the estop from this test's own session: the time the put left it is the time the command was
     # given (a CLI process takes about 30 s just to start under TCG; test_zenoh covers the CLI's cmd)
     t_estop = time.time()
