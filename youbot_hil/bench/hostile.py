@@ -2,8 +2,8 @@
 
 Two runs of the whole stack (emulator, daemon, recorder) holding an active robot for the same
 time, the second under the hostile sender's flood (every payload class and hypothesis-fuzzed
-ones, no estop: the robot is to stay active). In both, a probe client asks for the status every
-50 ms, and the timing floor (bench.floor) sleeps beside the daemon, to show what the platform
+ones, no estop: the robot is to stay active). In both, a probe client asks for the status about
+every 50 ms, and the timing floor (bench.floor) sleeps beside the daemon, to show what the platform
 itself does to a periodic process under that load. The daemon and the emulator run SCHED_FIFO,
 as the daemon is deployed and as drives are never starved; the sender runs niced, as on another
 machine. Reported per run: processes alive, the largest motion of the end effector (nothing
@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing
+import random
 import subprocess
 import sys
 import tempfile
@@ -43,10 +44,14 @@ RSS_MB = 10.0
 
 
 def probe(endpoint: str, robot: str, seconds: float, out: Path) -> None:
-    """A process of its own: status round trips (s), one every 50 ms, for seconds. It runs SCHED_FIFO
-    below the daemon and the emulator, so it stands for an operator's station elsewhere rather than
-    for one more process that the flood starves on this machine."""
+    """A process of its own: status round trips (s), one every 50 ms on average, for seconds. It runs
+    SCHED_FIFO below the daemon and the emulator, so it stands for an operator's station elsewhere
+    rather than for one more process that the flood starves on this machine. The pause between
+    queries is random (40-60 ms): the loop answers once per period, and a probe that asked every
+    50 ms, 10 periods, would ask at the same phase each time, just after that cycle's answers went
+    out, and measure a full period for every answer (p50 exactly 1.00 period in the quiet run)."""
     realtime.apply(True, 50, False, None)
+    pause = random.Random(0)
     rtt: list[float] = []
     with ToolClient(robot, [endpoint], timeout_s=2.0) as tool:
         end = time.monotonic() + seconds
@@ -56,7 +61,7 @@ def probe(endpoint: str, robot: str, seconds: float, out: Path) -> None:
                 if reply.ok is not None:
                     rtt.append(time.monotonic() - t0)
                     break
-            time.sleep(0.05)
+            time.sleep(pause.uniform(0.04, 0.06))
     out.write_text(json.dumps(rtt))
 
 

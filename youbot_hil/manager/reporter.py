@@ -35,8 +35,13 @@ class TelemetryConfig(Section):
 class Outbound(Protocol):
     """Where telemetry, events and status go (ZenohOutbound, or the offline runner's memory)."""
 
-    events_dropped: int  #: events that could not be sent (a stuck subscriber)
-    telemetry_dropped: int  #: telemetry samples that could not be sent
+    @property
+    def events_dropped(self) -> int:
+        """Events that could not be sent (a stuck subscriber)."""
+
+    @property
+    def telemetry_dropped(self) -> int:
+        """Telemetry samples that could not be sent."""
 
     def state(self, payload: bytes) -> None: ...
     def estimator(self, payload: bytes) -> None: ...

@@ -20,6 +20,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from typing import Any
 
 import zenoh
 
@@ -94,16 +95,62 @@ class ZenohInbound:
 _STATE, _ESTIMATOR, _TIMING, _EVENT = range(4)
 
 
+class _Sender:
+    """A queue and the thread that empties it: the loop appends, the thread does the Zenoh calls.
+
+    The thread starts with the first item, after the loop has its real-time policy, so it inherits
+    it: a thread of lower priority holding the GIL would otherwise stall the loop whenever the host
+    preempts it.
+    """
+
+    def __init__(self, name: str, send: Callable[[Any], None]) -> None:
+        self.name = name
+        self._send = send
+        self.queue: deque[Any] = deque()
+        self._wake = threading.Event()
+        self._closing = False
+        self._thread: threading.Thread | None = None
+        self.dropped = 0  #: items not sent: the queue was full
+
+    def push(self, item: Any) -> None:
+        """Queue one item (or count it dropped when OUT_QUEUE are waiting) and wake the thread."""
+        if len(self.queue) >= OUT_QUEUE:
+            self.dropped += 1
+            return
+        self.queue.append(item)
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
+            self._thread.start()
+        self._wake.set()
+
+    def _run(self) -> None:
+        queue, send = self.queue, self._send
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            while queue:
+                send(queue.popleft())
+            if self._closing:
+                return
+
+    def close(self, timeout: float) -> None:
+        """Send what is queued, then end the thread."""
+        self._closing = True
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+
 class ZenohOutbound:
     """Telemetry, events, the status queryable and the liveliness token; threads do the puts.
 
     The loop only appends to queues: a put into Zenoh can wait (a reliable one for the slowest
     subscriber, a best-effort one for room in a congested queue, both for the transport's locks while
-    Zenoh routes a flood), and none of that may take time from the loop. Telemetry and status replies
-    go by one thread (replies first), events by another, since an event may wait for seconds on a
-    stuck subscriber. The threads start with the first put, after the loop has its real-time
-    policy, so they inherit it: a thread of lower priority holding the GIL would otherwise stall the
-    loop whenever the host preempts it.
+    Zenoh routes a flood), and none of that may take time from the loop. Each queue has a thread of
+    its own, so that none waits behind another: telemetry (best effort, up to drop_wait_us per put
+    on a congested link, as when a flood is forwarded to the recorder), status replies (to one
+    querier; behind telemetry they waited up to 50 ms under a flood), events (an event may wait for
+    seconds on a stuck subscriber).
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys) -> None:
@@ -129,66 +176,44 @@ class ZenohOutbound:
         self._status = session.declare_queryable(keys.status, zenoh.handlers.RingChannel(16))
         self._status_encoding = json_encoding("Status")
         self._token = session.liveliness().declare_token(keys.alive)
-        self._queue: deque[tuple[int, bytes]] = deque()  # telemetry
-        self._replies: deque[tuple[zenoh.Query, bytes]] = deque()
-        self._events: deque[tuple[int, bytes]] = deque()
-        self._wake = threading.Event()
-        self._wake_events = threading.Event()
-        self._closing = False
-        self._sender: threading.Thread | None = None
-        self._event_sender: threading.Thread | None = None
-        self.events_dropped = 0  #: events not sent: the queue was full (a subscriber stuck for seconds)
-        self.telemetry_dropped = 0  #: telemetry samples not sent: the queue was full
+        self._telemetry = _Sender("zenoh-telemetry", self._put_one)
+        self._replies = _Sender("zenoh-status", self._reply_one)
+        self._events = _Sender("zenoh-events", self._put_one)
 
-    def _put(self, kind: int, payload: bytes) -> None:
-        if len(self._queue) >= OUT_QUEUE:
-            self.telemetry_dropped += 1
-            return
-        self._queue.append((kind, payload))
-        self._put_wake()
+    @property
+    def events_dropped(self) -> int:
+        """Events not sent: the queue was full (a subscriber stuck for seconds)."""
+        return self._events.dropped
+
+    @property
+    def telemetry_dropped(self) -> int:
+        """Telemetry samples not sent: the queue was full."""
+        return self._telemetry.dropped
+
+    def _put_one(self, item: tuple[int, bytes]) -> None:
+        kind, payload = item
+        self._pubs[kind].put(payload)
+
+    def _reply_one(self, item: tuple[zenoh.Query, bytes]) -> None:
+        query, data = item
+        with query:
+            query.reply(query.key_expr, data, encoding=self._status_encoding)
 
     def state(self, payload: bytes) -> None:
         """…/telemetry/state."""
-        self._put(_STATE, payload)
+        self._telemetry.push((_STATE, payload))
 
     def estimator(self, payload: bytes) -> None:
         """…/telemetry/estimator."""
-        self._put(_ESTIMATOR, payload)
+        self._telemetry.push((_ESTIMATOR, payload))
 
     def timing(self, payload: bytes) -> None:
         """…/telemetry/timing."""
-        self._put(_TIMING, payload)
+        self._telemetry.push((_TIMING, payload))
 
     def event(self, payload: bytes) -> None:
-        """…/event, by a thread of its own: a reliable put waits for the slowest subscriber."""
-        if len(self._events) >= OUT_QUEUE:
-            self.events_dropped += 1
-            return
-        self._events.append((_EVENT, payload))
-        if self._event_sender is None:
-            self._event_sender = threading.Thread(
-                target=self._send, args=(self._events, self._wake_events), name="zenoh-events", daemon=True
-            )
-            self._event_sender.start()
-        self._wake_events.set()
-
-    def _send(self, queue: deque[tuple[int, bytes]], wake: threading.Event) -> None:
-        """A sender thread: its queue's puts (and status replies first, for the telemetry thread), in
-        order, until closed and drained."""
-        pubs, replies, encoding = self._pubs, self._replies if queue is self._queue else None, self._status_encoding
-        while True:
-            wake.wait()
-            wake.clear()
-            while replies or queue:
-                while replies:
-                    query, data = replies.popleft()
-                    with query:
-                        query.reply(query.key_expr, data, encoding=encoding)
-                if queue:
-                    kind, payload = queue.popleft()
-                    pubs[kind].put(payload)
-            if self._closing:
-                return
+        """…/event: a reliable put, which waits for the slowest subscriber."""
+        self._events.push((_EVENT, payload))
 
     def answer_status(self, payload: Callable[[], bytes]) -> int:
         """Hand every pending status query its answer, payload() (built once, if any query is pending)."""
@@ -197,27 +222,14 @@ class ZenohOutbound:
         while (query := self._status.try_recv()) is not None:
             if data is None:
                 data = payload()
-            self._replies.append((query, data))
+            self._replies.push((query, data))
             n += 1
-        if n:
-            self._put_wake()
         return n
-
-    def _put_wake(self) -> None:
-        if self._sender is None:
-            self._sender = threading.Thread(
-                target=self._send, args=(self._queue, self._wake), name="zenoh-out", daemon=True
-            )
-            self._sender.start()
-        self._wake.set()
 
     def close(self) -> None:
         """Send what is queued, then undeclare everything (the token first: the robot is gone)."""
-        self._closing = True
-        for wake, thread in ((self._wake, self._sender), (self._wake_events, self._event_sender)):
-            wake.set()
-            if thread is not None:
-                thread.join(LINGER_S + 2.0)
+        for sender in (self._replies, self._telemetry, self._events):
+            sender.close(LINGER_S + 2.0)
         time.sleep(LINGER_S)  # the last event leaves before the session closes
         self._token.undeclare()
         self._status.undeclare()
