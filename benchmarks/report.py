@@ -103,6 +103,17 @@ def _section(out: list[str], results: Path, name: str, title: str | None) -> Any
     return doc["result"]
 
 
+def _table_section(
+    out: list[str], results: Path, name: str, title: str, intro: str, key: str, cols: list[tuple[str, str]], nd: int
+) -> Any:
+    """A section that opens with ``intro`` and a table of the result's ``key`` rows; the result, or None."""
+    res = _section(out, results, name, title)
+    if res:
+        out.append(intro)
+        out.append(_table(res[key], cols, nd))
+    return res
+
+
 def _bus_against_offline(out: list[str], bus: list[dict[str, Any]], offline: dict[str, Any] | None) -> None:
     """Issue 13's bus goal: the STKF in feedforward over the bus (nominal, 1 % frame loss) within 1.3x
     of the same controller and mode offline (nominal)."""
@@ -420,22 +431,21 @@ def generate(results: Path, docs: Path) -> Path:
         out.append(_table([r], STEP_COLS))
         out.append(f"\nGoal: at least 2x the reference, median under 50 us, no growth: **{_f(r['pass'])}**.\n")
 
-    res = _section(out, results, "accuracy_offline", "Accuracy on the paper's circle, offline (the model, no bus)")
+    res = _table_section(
+        out,
+        results,
+        "accuracy_offline",
+        "Accuracy on the paper's circle, offline (the model, no bus)",
+        "Second lap of two (40 s), 200 Hz. `oracle_nominal` = the Jacobian of the *nominal* model with the same "
+        "SMC (after a link change it keeps the old model); `oracle_true` = the world's current Jacobian (the "
+        "limit of this control law); `frozen` = the probe's J0, never updated. Rows measured before the rename "
+        "say `oracle` (= oracle_nominal) and `fixed` (= fixed_gains).\n\n",
+        "rows",
+        ACCURACY_COLS,
+        3,
+    )
     if res:
         rows = res["rows"]
-        out.append(
-            "Second lap of two (40 s), 200 Hz. `oracle_nominal` = the Jacobian of the *nominal* model with the same "
-            "SMC (after a link change it keeps the old model); `oracle_true` = the world's current Jacobian (the "
-            "limit of this control law); `frozen` = the probe's J0, never updated. Rows measured before the rename "
-            "say `oracle` (= oracle_nominal) and `fixed` (= fixed_gains).\n\n"
-        )
-        out.append(
-            _table(
-                rows,
-                ACCURACY_COLS,
-                3,
-            )
-        )
         nominal = [r for r in rows if r["scenario"] == "nominal" and r["mode"] == "paper"]
         if nominal:
             _bar(
@@ -449,62 +459,62 @@ def generate(results: Path, docs: Path) -> Path:
 
     _evaluation(out, results)
 
-    res = _section(out, results, "accuracy_bus", "Accuracy over the bus (emulator, daemon and recorder as processes)")
+    res = _table_section(
+        out,
+        results,
+        "accuracy_bus",
+        "Accuracy over the bus (emulator, daemon and recorder as processes)",
+        "The oracles cannot run here: the daemon is model-free and offers no way to give it the model.\n\n",
+        "rows",
+        [
+            *ACCURACY_COLS,
+            ("overruns", "overruns"),
+            ("jitter_p99_us", "jitter p99 (us)"),
+            ("bus_load_pct", "bus load %"),
+            ("error", "error"),
+        ],
+        3,
+    )
     if res:
-        out.append("The oracles cannot run here: the daemon is model-free and offers no way to give it the model.\n\n")
-        out.append(
-            _table(
-                res["rows"],
-                [
-                    *ACCURACY_COLS,
-                    ("overruns", "overruns"),
-                    ("jitter_p99_us", "jitter p99 (us)"),
-                    ("bus_load_pct", "bus load %"),
-                    ("error", "error"),
-                ],
-                3,
-            )
-        )
         _bus_against_offline(out, res["rows"], _load(results, "accuracy_offline"))
 
     _limits(out, results, img)
 
-    res = _section(out, results, "loop", "Loop timing against the platform floor")
+    res = _table_section(
+        out,
+        results,
+        "loop",
+        "Loop timing against the platform floor",
+        "Each run: emulator, daemon (and recorder) as processes, and a floor process sleeping to the same "
+        "absolute deadlines. Goal at 200 Hz: jitter ratio p50 and p99 <= 1.5, no overrun the floor did not "
+        "see, 0 lost PDOs. *Missed*: node-cycles whose TPDOs were not all in by the feedback "
+        "deadline (the platform stalled the emulator or the daemon); *lost*: TPDOs that never came (2 per "
+        "node and SYNC, less those received whenever they came).\n\n",
+        "runs",
+        [
+            ("rate_hz", "Hz"),
+            ("sched_fifo", "FIFO"),
+            ("recorder", "recorder"),
+            ("period_jitter_p50_us", "jitter p50"),
+            ("period_jitter_p99_us", "p99"),
+            ("period_jitter_p999_us", "p99.9"),
+            ("period_jitter_max_us", "max"),
+            ("floor_jitter_p50_us", "floor p50"),
+            ("floor_jitter_p99_us", "floor p99"),
+            ("jitter_ratio_p50", "ratio p50"),
+            ("jitter_ratio_p99", "ratio p99"),
+            ("overruns", "overruns"),
+            ("floor_overruns", "floor overruns"),
+            ("missed_pdos", "missed PDOs"),
+            ("lost_pdos", "lost PDOs"),
+            ("feedback_latency_p50_us", "feedback p50 (us)"),
+            ("compute_p50_us", "compute p50 (us)"),
+            ("telemetry_drop_pct", "telemetry lost %"),
+        ],
+        1,
+    )
     if res:
         runs = res["runs"]
-        out.append(
-            "Each run: emulator, daemon (and recorder) as processes, and a floor process sleeping to the same "
-            "absolute deadlines. Goal at 200 Hz: jitter ratio p50 and p99 <= 1.5, no overrun the floor did not "
-            "see, 0 lost PDOs. *Missed*: node-cycles whose TPDOs were not all in by the feedback "
-            "deadline (the platform stalled the emulator or the daemon); *lost*: TPDOs that never came (2 per "
-            "node and SYNC, less those received whenever they came).\n\n"
-        )
-        out.append(
-            _table(
-                runs,
-                [
-                    ("rate_hz", "Hz"),
-                    ("sched_fifo", "FIFO"),
-                    ("recorder", "recorder"),
-                    ("period_jitter_p50_us", "jitter p50"),
-                    ("period_jitter_p99_us", "p99"),
-                    ("period_jitter_p999_us", "p99.9"),
-                    ("period_jitter_max_us", "max"),
-                    ("floor_jitter_p50_us", "floor p50"),
-                    ("floor_jitter_p99_us", "floor p99"),
-                    ("jitter_ratio_p50", "ratio p50"),
-                    ("jitter_ratio_p99", "ratio p99"),
-                    ("overruns", "overruns"),
-                    ("floor_overruns", "floor overruns"),
-                    ("missed_pdos", "missed PDOs"),
-                    ("lost_pdos", "lost PDOs"),
-                    ("feedback_latency_p50_us", "feedback p50 (us)"),
-                    ("compute_p50_us", "compute p50 (us)"),
-                    ("telemetry_drop_pct", "telemetry lost %"),
-                ],
-                1,
-            )
-        )
         _attribution(out, runs)
         out.append("\nCPU and memory per process (% of one core; RSS in MB, start -> end):\n\n")
         cpu_rows = []

@@ -34,7 +34,7 @@ from firmware_sim.world.kinematics import YoubotKinematics
 from firmware_sim.world.plant import Plant
 from youbot_hil.infra.canbus import send_batch
 from youbot_hil.protocol.canopen import HEARTBEAT_BASE, NMT_COB, SDO_RX_BASE, SYNC_COB, SendOnlyNetwork
-from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, POSE_NODE_ID
+from youbot_hil.protocol.youbot import N_DRIVES, POSE_NODE_ID
 
 log = structlog.get_logger("firmware_sim.emulator")
 TruthSink = Callable[[bytes], None]
@@ -75,24 +75,12 @@ class Emulator:
         self.plant = Plant(cfg.plant, YoubotKinematics())
         self.network = SendOnlyNetwork(self._transmit)
         self.drives = [
-            DriveNode(
-                nid,
-                cfg.drive_eds,
-                self.network,
-                self._transmit,
-                self.plant,
-                j,
-                DRIVE_TICKS_PER_RAD[j],
-                is_arm=j >= 4,
-                encoder_fault_delay_s=cfg.encoder_fault_delay_s,
-            )
-            for j, nid in enumerate(DRIVE_NODE_IDS)
+            DriveNode(j, cfg.drive_eds, self.network, self.plant, cfg.encoder_fault_delay_s) for j in range(N_DRIVES)
         ]
         self.pose = PoseSensorNode(
             POSE_NODE_ID,
             cfg.pose_eds,
             self.network,
-            self._transmit,
             self.plant,
             noise_m=cfg.pose.noise_m,
             latency_s=cfg.pose.latency_s,

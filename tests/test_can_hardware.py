@@ -79,12 +79,17 @@ def rig() -> Iterator[tuple[YoubotCanHardware, Nodes]]:
         hw.close()
 
 
+def answered_cycle(hw: YoubotCanHardware, nodes: Nodes, position: int, counter: int) -> bool:
+    """A SYNC, the nodes' answer to it, and whether the cycle's frames were all collected within a second."""
+    hw.frames.sync()
+    nodes.answer(position=position, counter=counter)
+    return hw.frames.collect(time.monotonic() + 1.0)
+
+
 def test_a_complete_cycle_gives_its_own_feedback(rig: tuple[YoubotCanHardware, Nodes]) -> None:
     hw, nodes = rig
     fr = hw.frames
-    fr.sync()
-    nodes.answer(position=100, counter=1)
-    assert fr.collect(time.monotonic() + 1.0)
+    assert answered_cycle(hw, nodes, position=100, counter=1)
     assert fr.position_raw == [100] * 9
     assert fr.pose_counter == 1
     assert fr.syncs == 1
@@ -94,18 +99,14 @@ def test_frames_queued_before_a_sync_are_not_counted_as_its_answer(rig: tuple[Yo
     """A loop stalled past a whole cycle: the old answer sits queued when the next SYNC goes out."""
     hw, nodes = rig
     fr = hw.frames
-    fr.sync()
-    nodes.answer(position=100, counter=1)
-    assert fr.collect(time.monotonic() + 1.0)
+    assert answered_cycle(hw, nodes, position=100, counter=1)
     fr.sync()
     nodes.answer(position=200, counter=2)  # the answer to SYNC 2, never collected: the stall
     fr.sync()  # SYNC 3
     assert fr.received == 0  # the queued answer to SYNC 2 was taken, but not for this cycle
     assert fr.pose_counter == 2
     assert not fr.collect(time.monotonic() + 0.05)  # nothing answered SYNC 3 yet
-    fr.sync()
-    nodes.answer(position=400, counter=4)
-    assert fr.collect(time.monotonic() + 1.0)
+    assert answered_cycle(hw, nodes, position=400, counter=4)
     assert fr.pose_counter == 4
     assert fr.position_raw == [400] * 9
 

@@ -96,32 +96,23 @@ def _free_port() -> int:
 
 
 @pytest.mark.parametrize(
-    ("section", "text", "expected"),
+    ("text", "expected"),
     [
-        ("canopen", "drive_eds = 'garbage.eds'", "canopen.drive_eds: cannot read EDS {dir}/garbage.eds: File contains"),
-        (
-            "canopen",
-            "pose_eds = '/nowhere/pose.eds'",
-            "canopen.pose_eds: cannot read EDS /nowhere/pose.eds: No such file",
-        ),
-        ("canopen", "drive_eds = 'empty.eds'", "canopen.drive_eds: EDS {dir}/empty.eds lacks object(s) 0x1000"),
-        ("zenoh", "listen = ['tcp/127.0.0.1']", "zenoh.listen: 'tcp/127.0.0.1': expected tcp/HOST:PORT"),
-        ("zenoh", "connect = ['bogus']", "zenoh.connect: 'bogus' is not PROTOCOL/ADDRESS"),
-        (
-            "zenoh",
-            "listen = ['tcp/127.0.0.1:99999']",
-            "zenoh.listen: 'tcp/127.0.0.1:99999': port '99999' is not a number",
-        ),
-        ("loop", "rate_hz = 1000.0", "loop.rate_hz: 1000 Hz needs 342 % of the 1000 kbit/s bus"),
+        ("drive_eds = 'garbage.eds'", "canopen.drive_eds: cannot read EDS {dir}/garbage.eds: File contains"),
+        ("pose_eds = '/nowhere/pose.eds'", "canopen.pose_eds: cannot read EDS /nowhere/pose.eds: No such file"),
+        ("drive_eds = 'empty.eds'", "canopen.drive_eds: EDS {dir}/empty.eds lacks object(s) 0x1000"),
+        ("listen = ['tcp/127.0.0.1']", "zenoh.listen: 'tcp/127.0.0.1': expected tcp/HOST:PORT"),
+        ("connect = ['bogus']", "zenoh.connect: 'bogus' is not PROTOCOL/ADDRESS"),
+        ("listen = ['tcp/127.0.0.1:99999']", "zenoh.listen: 'tcp/127.0.0.1:99999': port '99999' is not a number"),
+        ("rate_hz = 1000.0", "loop.rate_hz: 1000 Hz needs 342 % of the 1000 kbit/s bus"),
     ],
 )
-def test_bad_files_and_endpoints_are_config_errors_and_nothing_opens(
-    tmp_path: Path, section: str, text: str, expected: str
-) -> None:
+def test_bad_files_and_endpoints_are_config_errors_and_nothing_opens(tmp_path: Path, text: str, expected: str) -> None:
     (tmp_path / "garbage.eds").write_text("not an EDS\n[[[\n")
     (tmp_path / "empty.eds").write_text("")
     port = _free_port()
     f = tmp_path / "bad.toml"
+    section = expected.split(".", 1)[0]  # the error names the section the bad line is in
     listen = "" if section == "zenoh" else f"[zenoh]\nlisten = ['tcp/127.0.0.1:{port}']\n"
     f.write_text(f"{listen}[{section}]\n{text}\n")
     want = f"{f}: {expected.format(dir=tmp_path)}"

@@ -22,6 +22,7 @@ from collections.abc import Iterator
 import can
 import numpy as np
 import pytest
+from canopen.pdo.base import PdoMap
 
 from firmware_sim.config import load_emulator_config
 from firmware_sim.world.plant import PlantParams
@@ -91,18 +92,23 @@ def test_identity_objects_of_every_node(rig: Rig) -> None:
 # ---------------------------------------------------------------------- PDO mapping by SDO
 
 
+def remap_synchronous(pdo: PdoMap, *indices: int) -> None:
+    """Map the objects ``indices`` (subindex 0) into ``pdo``, on every SYNC, and write it to the node by SDO."""
+    pdo.clear()
+    for index in indices:
+        pdo.add_variable(index)
+    pdo.trans_type = 1
+    pdo.enabled = True
+    pdo.save()
+
+
 @ALSO_ON_VCAN
 def test_tpdo_remapped_by_sdo_carries_the_new_objects(rig: Rig) -> None:
     node = rig.drive(3)
     node.sdo[0x6060].raw = 9
     node.tpdo.read()
     tp = node.tpdo[1]
-    tp.clear()
-    tp.add_variable(0x6061)
-    tp.add_variable(0x6041)
-    tp.trans_type = 1
-    tp.enabled = True
-    tp.save()
+    remap_synchronous(tp, 0x6061, 0x6041)
     # the mapping reads back as written
     assert node.sdo[0x1A00][0].raw == 2
     assert node.sdo[0x1A00][1].raw == 0x60610008
@@ -132,13 +138,7 @@ def test_rpdo_remapped_with_the_mode_of_operation(rig: Rig) -> None:
     node.nmt.state = "PRE-OPERATIONAL"
     node.rpdo.read()
     rp = node.rpdo[1]
-    rp.clear()
-    rp.add_variable(0x6040)
-    rp.add_variable(0x60FF)
-    rp.add_variable(0x6060)
-    rp.trans_type = 1
-    rp.enabled = True
-    rp.save()
+    remap_synchronous(rp, 0x6040, 0x60FF, 0x6060)
     assert node.sdo[0x1600][3].raw == 0x60600008
     node.setup_402_state_machine(read_pdos=True)
     rig.network.sync.start(SYNC_PERIOD_S)

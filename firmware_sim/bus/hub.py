@@ -71,6 +71,17 @@ class HubStats:
     dropped_clients: int  #: clients the hub disconnected (output backlog over the limit)
 
 
+@dataclasses.dataclass(slots=True)
+class _Counts:
+    """The running counters that :meth:`SocketcandHub.stats` snapshots: a HubStats but its ``clients``."""
+
+    frames: int = 0
+    bytes_in: int = 0
+    bytes_out: int = 0
+    malformed: int = 0
+    dropped_clients: int = 0
+
+
 class _Client:
     """One TCP connection. ``outbuf`` is shared with sending threads under the hub lock."""
 
@@ -160,11 +171,7 @@ class SocketcandHub:
         self._started = False
         self._stopping = False
         self._stopped = False
-        self._frames = 0
-        self._bytes_in = 0
-        self._bytes_out = 0
-        self._malformed = 0
-        self._dropped = 0
+        self._counts = _Counts()
 
     # ----------------------------------------------------------------- lifecycle
 
@@ -255,21 +262,14 @@ class SocketcandHub:
     def stats(self) -> HubStats:
         """A consistent snapshot of the counters."""
         with self._lock:
-            return HubStats(
-                clients=len(self._clients),
-                frames=self._frames,
-                bytes_in=self._bytes_in,
-                bytes_out=self._bytes_out,
-                malformed=self._malformed,
-                dropped_clients=self._dropped,
-            )
+            return HubStats(clients=len(self._clients), **dataclasses.asdict(self._counts))
 
     # ----------------------------------------------------------------- the bus
 
     def _dispatch_locked(self, arb_id: int, is_ext: bool, data: bytes, source: _Client | HubBus) -> bool:
         """Put one frame on the bus; the caller holds ``_lock``. True if a client got bytes to write."""
         ns = time.time_ns()
-        self._frames += 1
+        self._counts.frames += 1
         queued = False
         receivers = self._receivers
         if receivers:
@@ -349,7 +349,7 @@ class SocketcandHub:
                 client.close_reason = f"send failed: {exc}"
                 rest = True
                 continue
-            self._bytes_out += sent
+            self._counts.bytes_out += sent
             del client.outbuf[:sent]
             if client.outbuf:  # the socket is full: the I/O thread waits until it is writable
                 client.writable = False
@@ -456,7 +456,7 @@ class SocketcandHub:
         # Ack at once: python-can's client does not set TCP_NODELAY by default, and Nagle's algorithm
         # there would otherwise hold each burst's later frames until a delayed ack (up to 40 ms).
         client.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK, 1)
-        self._bytes_in += len(data)
+        self._counts.bytes_in += len(data)
         if client.release_on_input:
             client.release_on_input = False
             client.quiet_until = 0.0
@@ -538,7 +538,7 @@ class SocketcandHub:
             self._reject(client, "unsupported command", body)
 
     def _reject(self, client: _Client, reason: str, raw: bytes) -> None:
-        self._malformed += 1
+        self._counts.malformed += 1
         client.malformed += 1
         if client.malformed <= _LOG_MALFORMED_FIRST or client.malformed % 1000 == 0:
             _log.warning(
@@ -561,13 +561,13 @@ class SocketcandHub:
                         if client.ctrl:
                             sent = sock.send(client.ctrl)
                             del client.ctrl[:sent]
-                            self._bytes_out += sent
+                            self._counts.bytes_out += sent
                         if client.quiet_until and now >= client.quiet_until:
                             client.quiet_until = 0.0
                         if client.outbuf and not client.ctrl and not client.quiet_until:
                             sent = sock.send(client.outbuf)
                             del client.outbuf[:sent]
-                            self._bytes_out += sent
+                            self._counts.bytes_out += sent
                     except BlockingIOError:
                         pass
                     except OSError as exc:
@@ -589,7 +589,7 @@ class SocketcandHub:
             self._receivers = tuple(c for c in self._receivers if c is not client)
             backlog = len(client.outbuf)
             if client.dropped:
-                self._dropped += 1
+                self._counts.dropped_clients += 1
         selector.unregister(client.sock)
         client.sock.close()
         if client.dropped:

@@ -20,8 +20,9 @@ from canopen import SdoAbortedError
 from firmware_sim.nodes.power_drive import PowerDriveSystem
 from firmware_sim.nodes.slave import SlaveNode
 from firmware_sim.world.plant import Plant
-from youbot_hil.protocol.canopen import SDO_ABORT_RANGE, EmcyCode, Send, SendOnlyNetwork
+from youbot_hil.protocol.canopen import SDO_ABORT_RANGE, EmcyCode, SendOnlyNetwork
 from youbot_hil.protocol.cia402 import State
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, DRIVE_TICKS_PER_RAD, WHEEL_NODE_IDS
 
 MODE_CSV = 9
 INT32 = 1 << 32
@@ -50,26 +51,17 @@ def _wrap32(x: int) -> int:
 
 
 class DriveNode(SlaveNode):
-    """A CiA 402 drive on joint ``joint`` of the plant."""
+    """The CiA 402 drive of joint ``joint`` of the plant: its node id and encoder are the youBot's for that joint."""
 
     def __init__(
-        self,
-        node_id: int,
-        eds: Path,
-        network: SendOnlyNetwork,
-        send: Send,
-        plant: Plant,
-        joint: int,
-        ticks_per_rad: float,
-        is_arm: bool,
-        encoder_fault_delay_s: float = 0.05,
+        self, joint: int, eds: Path, network: SendOnlyNetwork, plant: Plant, encoder_fault_delay_s: float
     ) -> None:
-        super().__init__(node_id, eds, network, send)
+        super().__init__(DRIVE_NODE_IDS[joint], eds, network)
         self.plant = plant
         self.joint = joint
-        self.tpr = ticks_per_rad
-        self.is_arm = is_arm
-        self.vmax = plant.params.arm_vmax if is_arm else plant.params.wheel_vmax
+        self.tpr = DRIVE_TICKS_PER_RAD[joint]
+        self.is_arm = joint >= len(WHEEL_NODE_IDS)
+        self.vmax = plant.params.arm_vmax if self.is_arm else plant.params.wheel_vmax
         self.encoder_fault_delay_s = encoder_fault_delay_s
         self.pds = PowerDriveSystem()
         self.target_ticks = 0

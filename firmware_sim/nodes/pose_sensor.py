@@ -15,7 +15,7 @@ import numpy as np
 
 from firmware_sim.nodes.slave import SlaveNode
 from firmware_sim.world.plant import Plant
-from youbot_hil.protocol.canopen import Send, SendOnlyNetwork
+from youbot_hil.protocol.canopen import SendOnlyNetwork
 
 UNIT_M = 1e-5  #: 10 um per count (0x2103 = 10000 nm)
 STATUS_VALID = 0x01
@@ -31,13 +31,12 @@ class PoseSensorNode(SlaveNode):
         node_id: int,
         eds: Path,
         network: SendOnlyNetwork,
-        send: Send,
         plant: Plant,
         noise_m: float = 0.0,
         latency_s: float = 0.0,
         seed: int = 0,
     ) -> None:
-        super().__init__(node_id, eds, network, send)
+        super().__init__(node_id, eds, network)
         self.plant = plant
         self.noise_m = noise_m
         self.latency_s = latency_s

@@ -42,7 +42,7 @@ log = structlog.get_logger("firmware_sim.nodes.slave")
 class SlaveNode:
     """NMT, heartbeat, SDO, PDO and EMCY of one device; subclasses add the application."""
 
-    def __init__(self, node_id: int, eds: Path, network: SendOnlyNetwork, send: Send) -> None:
+    def __init__(self, node_id: int, eds: Path, network: SendOnlyNetwork) -> None:
         self.id = node_id
         self.store = ObjectStore(load_eds(eds, node_id))
         self.store.validate = self._validate
@@ -53,7 +53,7 @@ class SlaveNode:
         # starts with None, which a segment request as a node's first SDO request cannot be packed with
         self.sdo._index = 0
         self.sdo._subindex = 0
-        self._send = send
+        self._send: Send = network.send_message  # NMT, PDO and EMCY frames go where the SDO replies go
         self.nmt = NmtState.BOOT_UP
         self.alive = True
         self.rpdos: list[CompiledPdo] = []

@@ -19,7 +19,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import jsonschema
 import zenoh
@@ -117,6 +117,31 @@ def mutations(doc: Json) -> st.SearchStrategy[Json]:
 # ---------------------------------------------------------------------------- the known classes
 
 
+#: the classes of small JSON payloads that look like a message but are not one: (key suffix, payload) by class
+MALFORMED_JSON: Final[dict[str, tuple[tuple[str, bytes], ...]]] = {
+    "duplicate keys": (
+        ("cmd", b'{"command":"estop","command":"reset"}'),
+        ("cmd", b'{"command":"activate","command":"activate"}'),
+        ("setpoint", b'{"target":{"kind":"hold"},"target":{"kind":"hold"}}'),
+    ),
+    "estop word": (
+        ("cmd", b'{"command":"reset","note":"estop"}'),
+        ("cmd", b'{"command":"deactivate","seq":"estop"}'),
+    ),
+    "coercion": (
+        ("setpoint", b'{"target":{"kind":"pose","position":["0.25","0","0.6"]}}'),
+        ("setpoint", b'{"target":{"kind":"pose","position":[true,0,0.6]}}'),
+        ("setpoint", b'{"target":{"kind":"circle","radius":"0.3"}}'),
+        ("cmd", b'{"command":"activate","seq":"7"}'),
+        ("setpoint", b'{"seq":1.5,"target":{"kind":"hold"}}'),
+    ),
+    "non-finite": (
+        ("setpoint", b'{"target":{"kind":"pose","position":[NaN,0,0.6]}}'),
+        ("setpoint", b'{"target":{"kind":"pose","position":[1e999,0,0.6]}}'),
+    ),
+}
+
+
 def classes(rng: random.Random) -> Iterator[tuple[str, str, bytes]]:
     """(class, key suffix, payload) of every payload class the robot must refuse."""
     bomb = b"[" * 1000 + b"]" * 1000
@@ -124,18 +149,9 @@ def classes(rng: random.Random) -> Iterator[tuple[str, str, bytes]]:
     for key in ("setpoint", "cmd", "junk", "setpoint/extra", "cmd/x/y"):
         yield "nesting", key, bomb
         yield "nesting", key, deep
-    yield "duplicate keys", "cmd", b'{"command":"estop","command":"reset"}'
-    yield "duplicate keys", "cmd", b'{"command":"activate","command":"activate"}'
-    yield "duplicate keys", "setpoint", b'{"target":{"kind":"hold"},"target":{"kind":"hold"}}'
-    yield "estop word", "cmd", b'{"command":"reset","note":"estop"}'
-    yield "estop word", "cmd", b'{"command":"deactivate","seq":"estop"}'
-    yield "coercion", "setpoint", b'{"target":{"kind":"pose","position":["0.25","0","0.6"]}}'
-    yield "coercion", "setpoint", b'{"target":{"kind":"pose","position":[true,0,0.6]}}'
-    yield "coercion", "setpoint", b'{"target":{"kind":"circle","radius":"0.3"}}'
-    yield "coercion", "cmd", b'{"command":"activate","seq":"7"}'
-    yield "coercion", "setpoint", b'{"seq":1.5,"target":{"kind":"hold"}}'
-    yield "non-finite", "setpoint", b'{"target":{"kind":"pose","position":[NaN,0,0.6]}}'
-    yield "non-finite", "setpoint", b'{"target":{"kind":"pose","position":[1e999,0,0.6]}}'
+    for cls, payloads in MALFORMED_JSON.items():
+        for key, payload in payloads:
+            yield cls, key, payload
     for key in ("setpoint", "cmd", "junk"):
         yield "binary", key, bytes(rng.randrange(256) for _ in range(64))
         yield "binary", key, b"\xff\xfe\xfd" * 10
