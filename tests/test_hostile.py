@@ -21,6 +21,7 @@ from typing import Any
 import pytest
 
 import youbot_hil.bench
+from youbot_hil.bench.hostile import RssTrace
 from tests.stack import BIN, Stack, wait_until
 from youbot_hil.infra import procfs
 from youbot_hil.record.reader import Recording
@@ -126,3 +127,22 @@ def test_floods_are_summed_up_and_the_daemon_keeps_its_state(stack_factory: type
     assert st.status()["lifecycle"] == "inactive" and st.daemon.alive()
     assert all(s["lifecycle"] == "inactive" for s in st.states_since(t0))
     assert rss_mb(st.daemon.pid) - rss0 < RSS_GROWTH_MB
+
+
+def test_rss_growth_tells_a_buffer_filling_early_from_a_leak() -> None:
+    """The bench's growth figures: a step as buffers fill in the first quarter is growth since the
+    start but not since settling; a steady climb is both; +-6 MB swings do not count."""
+    trace = RssTrace({})
+    trace.close()
+    swing = [6.0 * (-1) ** i for i in range(80)]
+    trace.samples = {
+        "filled": [80.0 + (20.0 if i > 10 else 0.0) + swing[i] for i in range(80)],
+        "leaking": [80.0 + 0.5 * i + swing[i] for i in range(80)],
+        "gone": [80.0],
+    }
+    since_start, since_settled = trace.growth(0), trace.growth(1)
+    assert since_start["gone"] is None and since_settled["gone"] is None
+    filled, leaking = since_settled["filled"], since_settled["leaking"]
+    assert since_start["filled"] == pytest.approx(20.0, abs=6.5)
+    assert filled is not None and abs(filled) < 6.5
+    assert leaking is not None and leaking > 10.0

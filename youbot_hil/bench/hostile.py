@@ -7,12 +7,13 @@ every 50 ms, and the timing floor (bench.floor) sleeps beside the daemon, to sho
 itself does to a periodic process under that load. The daemon and the emulator run SCHED_FIFO,
 as the daemon is deployed and as drives are never starved; the sender runs niced, as on another
 machine. Reported per run: processes alive, the largest motion of the end effector (nothing
-accepted asks it to move: the flood's hold setpoints say stay), RSS growth of every process,
-status round trips in periods (p50, p99), skipped periods, the floor's; and the ratio of the
-attack's skipped periods to the quiet run's. Goal: 0 crashes, 0 mm of motion, the daemon's RSS growth < 10 MB and no
-process growing by 10 MB once its buffers have filled (the recorder's inbox and MCAP chunk fill in
-the first seconds of a flood), status p99 within 3 periods, skipped periods at most 2x the quiet
-run's (+ 2 for a run that skipped none).
+accepted asks it to move: the flood's hold setpoints say stay), RSS growth of every process
+(RssTrace: medians of quarters of the run, not point samples), status round trips in periods
+(p50, p99), skipped periods, the floor's; and the ratio of the attack's skipped periods to the
+quiet run's. Goal: 0 crashes, 0 mm of motion, the daemon's RSS growth < 10 MB and no process
+growing by 10 MB once its buffers have filled (the recorder's inbox and MCAP chunk fill some
+seconds into the flood: growth from the second quarter of the run to the last), status p99
+within 3 periods, skipped periods at most 2x the quiet run's (+ 2 for a run that skipped none).
 """
 
 from __future__ import annotations
@@ -21,9 +22,11 @@ import json
 import math
 import multiprocessing
 import random
+import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -38,7 +41,7 @@ from youbot_hil.infra.stats import percentiles
 from youbot_hil.tools.client import ToolClient
 
 SENDER = Path(__file__).with_name("hostile_sender.py")
-SETTLE_S = 5.0  #: into the attack, when the buffers have filled: growth after it is what a leak would show
+RSS_EVERY_S = 0.5  #: how often every process's RSS is sampled during a run
 MOTION_MM = 1.0  #: what the pose noise and the hold's own corrections reach; more is motion
 RSS_MB = 10.0
 
@@ -87,7 +90,7 @@ def one_run(seconds: float, attack: bool, workdir: Path) -> dict[str, Any]:
             states = tool.session.declare_subscriber(tool.keys.state, zenoh.handlers.RingChannel(1 << 20))
             before = tool.status()
             procs = {p.name: p for p in topo.procs}
-            rss0 = {n: procfs.sample(p.pid) for n, p in procs.items()}
+            rss = RssTrace({n: p.pid for n, p in procs.items()})
             floor = Beside(200.0, seconds, workdir / "floor.json", fifo=True)
             rtt_file = workdir / "rtt.json"
             prober = multiprocessing.get_context("spawn").Process(
@@ -105,19 +108,17 @@ def one_run(seconds: float, attack: bool, workdir: Path) -> dict[str, Any]:
                 # takes one of this machine's two cores from the robot's own
                 args = ["--schemas", str(schemas), "--fuzz", "200", "--flood", str(seconds), "--out", str(result)]
                 sender = subprocess.Popen(["nice", "-n", "19", *argv, *args])
-            time.sleep(min(SETTLE_S, seconds / 2))
-            rss_settled = {n: procfs.sample(p.pid) for n, p in procs.items()}
             if sender is not None:
                 sender.wait(seconds + 300)
                 sent = json.loads(result.read_text())
             else:
-                time.sleep(seconds - min(SETTLE_S, seconds / 2))
+                time.sleep(seconds)
             time.sleep(1.5)
             prober.join(30)
             rtt = json.loads(rtt_file.read_text())
             fl = floor.result()
             after = tool.status()
-            rss1 = {n: procfs.sample(p.pid) for n, p in procs.items()}
+            rss.close()
             chis = []
             while (s := states.try_recv()) is not None:
                 doc = json.loads(s.payload.to_bytes())
@@ -135,8 +136,8 @@ def one_run(seconds: float, attack: bool, workdir: Path) -> dict[str, Any]:
             "crashes": sum(not a for a in alive.values()),
             "lifecycle_after": after["lifecycle"],
             "motion_mm": float(np.max(np.linalg.norm(chi - chi[0], axis=1)) * 1e3) if len(chi) else math.nan,
-            "rss_growth_mb": {n: _growth(rss0[n], rss1[n]) for n in procs},
-            "rss_growth_after_settling_mb": {n: _growth(rss_settled[n], rss1[n]) for n in procs},
+            "rss_growth_mb": rss.growth(0),
+            "rss_growth_after_settling_mb": rss.growth(1),
             **percentiles(rt, "status_rtt", "_periods", with_max=False),
             "status_answers": len(rt),
             "skipped_periods": after["counters"]["skipped_periods"] - before["counters"]["skipped_periods"],
@@ -153,8 +154,49 @@ def _own(run: dict[str, Any]) -> int:
     return max(0, int(run["skipped_periods"]) - int(run["floor_skipped_periods"]))
 
 
-def _growth(a: procfs.Sample | None, b: procfs.Sample | None) -> float | None:
-    return b.rss_mb - a.rss_mb if a is not None and b is not None else None
+class RssTrace:
+    """Every process's RSS, sampled by a thread through the run.
+
+    Point samples do not measure growth here: under the flood the recorder's RSS swings by +-6 MB
+    from one second to the next (its inbox, the MCAP chunk being filled, Zenoh's buffers), and
+    its buffers fill some seconds into the attack, when the sender's flood phase starts. So a
+    level is the median of a quarter of the run: growth is the last quarter's against the first
+    sample (everything) or against the second quarter (once the buffers have filled: a leak).
+    """
+
+    def __init__(self, pids: dict[str, int]) -> None:
+        self._pids = pids
+        self.samples: dict[str, list[float]] = {n: [] for n in pids}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="rss", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            for name, pid in self._pids.items():
+                s = procfs.sample(pid)
+                if s is not None:
+                    self.samples[name].append(s.rss_mb)
+            if self._stop.wait(RSS_EVERY_S):
+                return
+
+    def close(self) -> None:
+        """Stop sampling."""
+        self._stop.set()
+        self._thread.join()
+
+    def growth(self, since_quarter: int) -> dict[str, float | None]:
+        """Per process: the last quarter's median RSS less the first sample (0) or the second
+        quarter's median (1), in MB; None for a process that was gone."""
+        out: dict[str, float | None] = {}
+        for name, v in self.samples.items():
+            q = len(v) // 4
+            if q < 2:
+                out[name] = None
+                continue
+            base = v[0] if since_quarter == 0 else statistics.median(v[q : 2 * q])
+            out[name] = statistics.median(v[-q:]) - base
+        return out
 
 
 def run(seconds: float = 60.0, workdir: Path | None = None) -> dict[str, Any]:
