@@ -21,8 +21,8 @@ from typing import Any
 import pytest
 
 import youbot_hil.bench
-from youbot_hil.bench.hostile import RssTrace
 from tests.stack import BIN, Stack, wait_until
+from youbot_hil.bench.hostile import RssTrace
 from youbot_hil.infra import procfs
 from youbot_hil.record.reader import Recording
 from youbot_hil.record.schemas import INVALID_TOPIC
