@@ -72,6 +72,9 @@ def test_recovery_time() -> None:
     assert ev.recovery_time(t, base, 10.0) == 0.0  # never left the band
     assert ev.recovery_time(t, spike, 10.0) == pytest.approx(2.5, abs=0.02)  # the 0.5 s window clears at 12.5 s
     assert ev.recovery_time(t, base + np.where(t > 10.0, 1e-2, 0.0), 10.0) is None  # never back
+    # a ramp is counted from its end: back at 12.5 s is 0.5 s after a ramp that ended at 12 s, 0 after one at 13 s
+    assert ev.recovery_time(t, spike, 10.0, 12.0) == pytest.approx(0.5, abs=0.02)
+    assert ev.recovery_time(t, spike, 10.0, 13.0) == 0.0
 
 
 def test_the_broyden_gate_refuses_a_glitch_and_takes_a_change() -> None:

@@ -21,8 +21,8 @@ base heading's drift).
 
 Per window and seed: RMS and max of the *true* error |chi - chi_d| (the world's chi, not the
 noisy measurement), recovery (after_change only: from the change until the 0.5 s moving RMS,
-having left the band, is back within 1.2x its value just before the change; None when the
-error never comes back within the run), lambda activity (% of cycles with lambda > 1), the
+having left the band, is back within 1.2x its value just before the change, counted from the
+end of a ramp; None when the error never comes back within the run), lambda activity (% of cycles with lambda > 1), the
 median NIS of the updates (STKF: v^T S^-1 v; Broyden: its gate's v^T v / sigma2; None for the
 estimators without one), the Jacobian error in the excited directions
 ||(J_hat - J) omega|| / ||J omega|| (omega: the command of that cycle, J: the world's now) and,
@@ -208,6 +208,7 @@ def run_job(job: Job) -> dict[str, Any]:
     }
     if job.scenario in CHANGES:
         windows["after_change"] = (CHANGE_AT_S, CHANGE_AT_S + WINDOW_S)
+    change_end = CHANGE_AT_S + (RAMP_S if job.scenario == "link_ramp" else 0.0)
     out: dict[str, Any] = {"job": job, "faults": faults, "wall_s": res.wall_s, "windows": {}}
     out["cpu_s"] = time.process_time() - cpu0
     for name, (a, b) in windows.items():
@@ -221,7 +222,7 @@ def run_job(job: Job) -> dict[str, Any]:
         out["windows"][name] = {
             "rms_mm": float(np.sqrt(np.mean(e * e)) * 1e3),
             "max_mm": float(e.max() * 1e3),
-            "recovery_s": recovery_time(t, err, CHANGE_AT_S) if name == "after_change" else None,
+            "recovery_s": recovery_time(t, err, CHANGE_AT_S, change_end) if name == "after_change" else None,
             "lambda_active_pct": float(np.mean(np.array(tr.lam)[m] > 1.0) * 100.0),
             "nis_median": float(np.median(nis[np.isfinite(nis)])) if np.isfinite(nis).any() else None,
             "j_excited_error": float(np.mean(jexc[np.isfinite(jexc)])) if np.isfinite(jexc).any() else None,
@@ -242,10 +243,14 @@ def moving_rms(t: np.ndarray, err: np.ndarray, window_s: float = MOVING_RMS_S) -
     return out
 
 
-def recovery_time(t: np.ndarray, err: np.ndarray, t_change: float) -> float | None:
-    """From t_change until the moving RMS, once it left RECOVERY_BAND x its value at t_change, is back.
+def recovery_time(t: np.ndarray, err: np.ndarray, t_change: float, t_done: float | None = None) -> float | None:
+    """From the change's end t_done (default: t_change, a step) until the moving RMS, once it left
+    RECOVERY_BAND x its value at t_change, is back.
 
-    0.0 when it never left the band; None when it never came back before the run ended.
+    A ramp is counted from its end: while the links grow, chi moves by their growth itself, which no
+    controller sees coming, so counted from the ramp's start even the true-model oracle needs the
+    ramp's length. 0.0 when it never left the band or was back before the change ended; None when
+    it never came back before the run ended.
     """
     m = moving_rms(t, err)
     before = np.nonzero(t <= t_change)[0]
@@ -259,7 +264,7 @@ def recovery_time(t: np.ndarray, err: np.ndarray, t_change: float) -> float | No
     back = after[(after > out_idx[0]) & (m[after] <= band)]
     if back.size == 0:
         return None
-    return float(t[back[0]] - t_change)
+    return max(0.0, float(t[back[0]]) - (t_change if t_done is None else t_done))
 
 
 def jobs(
