@@ -253,6 +253,22 @@ class Emulator:
         self.faults.tick(now)
         self._flush(now)
 
+    def _physics_to(self, now: float) -> None:
+        """Physics exactly up to now: the 1 ms steps, then the part of one step left (the integration is
+        exact for any length). A SYNC latches encoders and pose at its own time, as real drives and a
+        tracker do; at the last whole step instead, the sample was up to 1 ms old, a random age (the
+        SYNCs' phase drifts against the physics grid) that put 0.045 mm RMS of timing noise into chi on
+        the paper's circle (0.16 m/s) and into the pair (Delta q, Delta chi). The next steps count from here,
+        so the drives' new targets (applied at this SYNC) act from it too."""
+        self._advance(now)
+        rest = now - self._phys_t
+        if rest > 0.0:
+            t = self._phys_t
+            for d in self.drives:
+                d.update(t)
+            self.plant.step(rest)
+            self._phys_t = now
+
     # ------------------------------------------------------------------ receive
 
     def _on_frame(self, msg: can.Message, now: float) -> None:
@@ -297,6 +313,7 @@ class Emulator:
 
     def _on_sync(self, now: float) -> None:
         """Every node acts on SYNC; their replies leave in arbitration (COB-ID) order."""
+        self._physics_to(now)
         self._batch = []
         for node in self.nodes.values():
             if node.alive:

@@ -12,13 +12,14 @@ import threading
 import time
 import uuid
 from collections.abc import Iterator
+from typing import Any
 
 import can
 import numpy as np
 import pytest
 
-from youbot_hil.hardware.interface import DriveCommand, HardwareError
-from youbot_hil.hardware.youbot_can import YoubotCanHardware
+from youbot_hil.hardware.interface import DriveCommand, Feedback, HardwareError
+from youbot_hil.hardware.youbot_can import POSE_UNIT_M, YoubotCanHardware
 from youbot_hil.protocol.canopen import SYNC_COB
 from youbot_hil.protocol.cia402 import CMD_DISABLE_OPERATION, CMD_ENABLE_OPERATION, CMD_QUICK_STOP
 from youbot_hil.protocol.pdo import DRIVE_TPDOS, POSE_TPDOS, PdoCodec, tpdo_codec
@@ -54,13 +55,18 @@ class Nodes:
         t.start()
         return t
 
-    def answer(self, position: int, counter: int, lose_first: bool = False) -> None:
-        """One SYNC's TPDOs: every drive at ``position`` increments, the pose with ``counter``."""
+    def answer(
+        self, position: int, counter: int, lose_first: bool = False, xy: int = 1000, lose_pose_z: bool = False
+    ) -> None:
+        """One SYNC's TPDOs: every drive at ``position`` increments, the pose at (xy, 2 xy, 55000) with
+        ``counter``; ``lose_first``: drive 1's first TPDO is lost, ``lose_pose_z``: the pose's second."""
         frames: list[tuple[PdoCodec, tuple[int, ...]]] = [
             (c1, (0x0237, position)) for c1, _ in self.drives[1 if lose_first else 0 :]
         ]
         frames += [(c2, (0, 0)) for _, c2 in self.drives]
-        frames += [(self.pose[0], (1000, 2000)), (self.pose[1], (55000, counter & 0xFF, 0x01))]
+        frames += [(self.pose[0], (xy, 2 * xy))]
+        if not lose_pose_z:
+            frames += [(self.pose[1], (55000, counter & 0xFF, 0x01))]
         for codec, values in frames:
             self.bus.send(can.Message(arbitration_id=codec.cob_id, data=codec.fmt.pack(*values), is_extended_id=False))
 
@@ -137,6 +143,49 @@ def test_a_lost_frame_s_motion_shows_in_the_next_delta(rig: tuple[YoubotCanHardw
     responder.join(2.0)
     assert hw.delta[0] == pytest.approx(2000 / hw.tpr[0])
     assert hw.delta[1] == pytest.approx(1000 / hw.tpr[1])
+
+
+def _read_answered(hw: YoubotCanHardware, nodes: Nodes, **answer: Any) -> Feedback:
+    """One cycle of ``read``, the nodes answering its SYNC as ``answer`` says (Nodes.answer's arguments)."""
+    lossy = answer.get("lose_first", False) or answer.get("lose_pose_z", False)
+
+    def run() -> None:
+        while (m := nodes.bus.recv(2.0)) is not None and m.arbitration_id != SYNC_COB:
+            pass
+        nodes.answer(**answer)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    fb = hw.read(time.monotonic() + (0.05 if lossy else 1.0))
+    t.join(2.0)
+    return fb
+
+
+def test_a_lost_drive_frame_leaves_the_pose_fresh_and_paired(rig: tuple[YoubotCanHardware, Nodes]) -> None:
+    """The loop runs the control law on such a cycle (its pose is good) and gives the estimator no sample
+    (the drive's delta is 0 now, two periods next cycle): it needs complete and paired apart."""
+    hw, nodes = rig
+    for k in (1, 2):
+        fb = _read_answered(hw, nodes, position=100 * k, counter=k, xy=1000 * k)
+        assert fb.complete and fb.pose_fresh
+    assert fb.paired
+    fb = _read_answered(hw, nodes, position=300, counter=3, xy=3000, lose_first=True)
+    assert not fb.complete and fb.pose_fresh and fb.paired
+    assert fb.chi[0] == pytest.approx(3000 * POSE_UNIT_M)
+
+
+def test_a_half_received_pose_keeps_the_last_fresh_chi(rig: tuple[YoubotCanHardware, Nodes]) -> None:
+    """The pose's second frame lost: x, y of the new SYNC came, z and the counter did not. chi must not mix
+    the two samples (telemetry and a setpoint's start read it); it stays the last fresh pose."""
+    hw, nodes = rig
+    for k in (1, 2):
+        fb = _read_answered(hw, nodes, position=100 * k, counter=k, xy=1000 * k)
+    fresh = fb.chi.copy()
+    fb = _read_answered(hw, nodes, position=300, counter=3, xy=3000, lose_pose_z=True)
+    assert not fb.pose_fresh and not fb.complete
+    assert np.array_equal(fb.chi, fresh)
+    fb = _read_answered(hw, nodes, position=400, counter=4, xy=4000)
+    assert fb.pose_fresh and fb.chi[0] == pytest.approx(4000 * POSE_UNIT_M)
 
 
 def test_a_missed_deadline_is_told_apart_from_a_lost_frame(rig: tuple[YoubotCanHardware, Nodes]) -> None:

@@ -13,6 +13,7 @@ from firmware_sim.config import EmulatorConfig
 from firmware_sim.emulator import Emulator
 from firmware_sim.world.kinematics import YoubotKinematics
 from firmware_sim.world.plant import ARM, Plant, PlantParams
+from youbot_hil.protocol.canopen import SYNC_COB
 from youbot_hil.protocol.joint_space import JointSpace
 from youbot_hil.protocol.mecanum import wheels_to_twist_matrix
 
@@ -123,4 +124,24 @@ def test_the_emulator_steps_physics_only_while_something_moves(monkeypatch: pyte
         emu.poll(0.0)
         assert 49 <= len(steps) <= 50 and emu.plant.state.angle[5] > angle0[5]  # 1 ms steps while it moves
     finally:
+        bus.shutdown()
+
+
+def test_a_sync_samples_the_world_at_its_own_time_not_at_the_last_physics_step() -> None:
+    """Encoders and pose are latched at the SYNC: the world is brought to its time, off the 1 ms grid."""
+    now = [100.0]
+    channel = f"plant-{uuid.uuid4().hex}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    master = can.Bus(interface="virtual", channel=channel)
+    try:
+        emu = Emulator(EmulatorConfig(physics_hz=1000.0), bus, clock=lambda: now[0])
+        emu.start()
+        emu.plant.state.velocity[5] = 0.3  # a joint turning: the world is stepped at 1 ms
+        now[0] += 0.0127  # 12.7 ms: between two physics steps
+        master.send(can.Message(arbitration_id=SYNC_COB, data=b"", is_extended_id=False))
+        emu.poll(0.01)
+        assert emu.stats.syncs == 1
+        assert emu.plant.state.t == pytest.approx(0.0127, abs=1e-9)  # not 0.012
+    finally:
+        master.shutdown()
         bus.shutdown()

@@ -158,14 +158,24 @@ class TaskSpaceController:
         self.mark_gap()
         self.smc.commanded(np.zeros(N_JOINT))
 
-    def step(self, chi: Array, omega_measured: Array, chi_d: Array, chi_d_dot: Array, q: Array | None = None) -> Array:
+    def step(
+        self,
+        chi: Array,
+        omega_measured: Array,
+        chi_d: Array,
+        chi_d_dot: Array,
+        q: Array | None = None,
+        sample: bool = True,
+    ) -> Array:
         """omega(k) from chi(k), omega measured over the last period, chi_d(k), chi_d_dot(k).
 
         ``q``: the joint positions (base x, y, phi from odometry, then the 5 arm joints), for the
         null-space task and the position limits; without it omega = J^+ nu, limited in speed and
-        acceleration. Always a finite omega: when one is not possible it is zero and ``fault`` says why.
+        acceleration. ``sample`` false: omega_measured does not cover the period Delta chi does (a
+        drive's frame was lost), so the estimator and the probe skip this pair; the law still runs.
+        Always a finite omega: when one is not possible it is zero and ``fault`` says why.
         """
-        have_y = self._have_prev
+        have_y = self._have_prev and sample
         if have_y:
             np.subtract(chi, self._chi_prev, out=self.y)
             self.y *= self._inv_ts  # Delta chi / Ts, the left side of eq. 3

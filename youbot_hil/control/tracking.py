@@ -5,12 +5,16 @@ speed-limited approach first when the trajectory starts elsewhere). ``Tracker`` 
 an activation: the controller probes for J_hat(0) with chi_d = chi, then follows the trajectory
 (a setpoint offered while probing starts when tracking does; none: hold where the tool is), holds
 with zero velocity while the pose is stale, and decides which cycles give the estimator a sample
-(the gap rules below). Pure: the manager passes in the time and the feedback.
+(the gap rules below). Pure: the manager passes in the feedback and the time its sample was
+taken (the SYNC), which is the time chi_d is sampled at.
 
-Gap rules: a cycle is a sample only when its feedback and the previous cycle's are complete with
-a fresh pose that pairs with the SYNCs as before (otherwise Delta chi and the encoder deltas do
-not span the same period); after skipped periods, a stale pose or a hold, the first good cycle
-only restarts the difference (it gives chi(k-1)), the next one is a sample again.
+Gap rules: the control law runs on every cycle with a fresh pose (e(k) needs only chi(k)); the
+estimator gets a sample only when this cycle's and the previous cycle's drive feedback are
+complete and the pose pairs with the SYNCs as before (otherwise Delta chi and the encoder deltas
+do not span the same period: a drive frame lost at k makes its delta 0 at k and two periods at
+k + 1). After skipped periods, a stale pose, an unpaired pose or a hold, the first good cycle only
+restarts the difference (it gives chi(k-1), and the law's Delta e starts again), the next one is a
+sample again. A cycle without a fresh pose keeps the last command.
 """
 
 from __future__ import annotations
@@ -112,6 +116,7 @@ class Tracker:
         self._pending: Setpoint | None = None
         self._setpoint_at = 0.0
         self._gap = True
+        self._was_complete = False  #: the last fresh cycle's drive feedback was complete
         self._probe_cycles = 0
 
     def stop(self) -> None:
@@ -151,7 +156,8 @@ class Tracker:
         now: float,
         chi: Array,
         omega_measured: Array,
-        sample: bool,
+        fresh: bool,
+        complete: bool,
         paired: bool,
         hold: bool,
         notes: list[Note],
@@ -159,9 +165,9 @@ class Tracker:
     ) -> Array:
         """omega for this cycle of an active robot; notes gets what the operator should hear of.
 
-        ``sample``: this cycle's feedback is complete with a fresh pose; ``paired``: it pairs with
-        the SYNCs as the last one did; ``hold``: the pose is stale, do not move; ``q``: the joint
-        positions (odometry, arm joints) for the controller's limits.
+        ``fresh``: this cycle's pose is new; ``complete``: every drive's feedback came;
+        ``paired``: the pose answers the SYNC as the last one did; ``hold``: the pose is stale, do
+        not move; ``q``: the joint positions (odometry, arm joints) for the controller's limits.
         """
         if ctrl.phase is Phase.IDLE:
             ctrl.start()
@@ -172,7 +178,7 @@ class Tracker:
             self.phase = "holding"
             self.omega[...] = 0.0
             return self.omega
-        if not sample:
+        if not fresh:
             ctrl.mark_gap()  # keep the last command this cycle; a hold follows if it persists
             self._gap = True
             return self.omega
@@ -181,6 +187,10 @@ class Tracker:
         if self._gap:  # no difference over a full period yet: the next cycle will have one
             self._gap = False
             ctrl.mark_gap()
+        # a drive's lost frame leaves its delta at 0 now and spanning two periods next cycle: omega_measured
+        # is not the motion over this period in either, so neither is a sample (the law still acts on chi)
+        sample = complete and self._was_complete
+        self._was_complete = complete
         if ctrl.phase is Phase.TRACKING:
             if self.phase == "probing":
                 notes.append(ProbeDone(self._probe_cycles))
@@ -205,7 +215,7 @@ class Tracker:
             self.chi_d_dot[...] = 0.0
             self._probe_cycles = self._probe_cycles + 1 if self.phase == "probing" else 1
             self.phase = "probing"
-        self.omega[...] = ctrl.step(chi, omega_measured, self.chi_d, self.chi_d_dot, q)
+        self.omega[...] = ctrl.step(chi, omega_measured, self.chi_d, self.chi_d_dot, q, sample)
         if ctrl.reprobe_reason is not None:  # the trajectory is not resumed on a new estimate: hold here
             notes.append(Reprobe(ctrl.reprobe_reason))
             ctrl.reprobe_reason = None

@@ -82,9 +82,9 @@ class Feedback:
     t_sync: float = 0.0  #: monotonic time the cycle's sample was taken (the SYNC) (s)
     complete: bool = False  #: every frame of this cycle arrived by the feedback deadline
     latency_s: float = 0.0  #: sample to the cycle's last feedback frame (0 when incomplete)
-    chi: Array = field(default_factory=lambda: np.zeros(3))  #: end-effector position, world frame (m)
+    chi: Array = field(default_factory=lambda: np.zeros(3))  #: the last fresh end-effector position, world frame (m)
     pose_fresh: bool = False  #: the pose sample arrived, is valid and is new this cycle
-    paired: bool = True  #: pose and encoders pair with samples as in the last fresh cycle
+    paired: bool = True  #: a fresh pose that answers the SYNC as the last fresh one did (same counter lag)
     omega: Array = field(default_factory=lambda: np.zeros(8))  #: joint-space velocity over the last period
     q: Array = field(default_factory=lambda: np.zeros(8))  #: base odometry x, y, phi, then arm joints (rad)
     enabled: bool = False  #: every drive in Operation Enabled

@@ -2,8 +2,9 @@
 
 ``read`` sends SYNC, collects the cycle's TPDOs (frames.py), unwraps the int32 encoder counts,
 converts increments to rad and the pose to m, integrates odometry, decodes the statuswords once
-(drive_states.py) and says whether the pose is fresh and pairs with the encoders as in the last
-cycle (a changed pairing means the answers of different SYNCs met: not one period). ``write``
+(drive_states.py) and says whether the pose is fresh (both of its frames, valid, a new counter:
+only then is chi updated) and answers the SYNC as the last fresh pose did (a changed pairing means
+the answers of different SYNCs met: not one period). ``write``
 turns a DriveCommand and the 8 joint-space velocities into one RPDO per drive (controlword,
 target velocity in increments/s) and keeps the master's heartbeat going. The bring-up
 (canopen_master.py) runs in a worker thread while the loop serves the bus. Send errors that may
@@ -189,10 +190,18 @@ class YoubotCanHardware:
             self._last_counter = frames.pose_counter
         fb.pose_fresh = fresh
         fb.paired = False
-        if fresh and complete:
+        if fresh:
+            # the pose alone says which SYNC it answers; the drives' completeness is fb.complete, and the
+            # loop needs both apart: a fresh pose with one drive's frame lost still serves the control law
             lag = (frames.syncs - frames.pose_counter) & 0xFF  # SYNCs the pose counter trails ours by
             fb.paired = lag == self._lag
             self._lag = lag
+            p = frames.pose_raw
+            # only a whole fresh sample: with one of the pose's two frames lost, pose_raw mixes two SYNCs
+            # (x, y of one, z of the other), and chi keeps the last fresh pose instead
+            fb.chi[0] = p[0] * POSE_UNIT_M
+            fb.chi[1] = p[1] * POSE_UNIT_M
+            fb.chi[2] = p[2] * POSE_UNIT_M
         # every cycle, complete or not: a lost frame's motion shows up in the next delta
         self.odometry.update(self.delta[:4])
         fb.q[:3] = self.odometry.pose
@@ -259,7 +268,7 @@ class YoubotCanHardware:
             self._tx_error = True
 
     def _convert(self) -> None:
-        """Raw feedback to SI: unwrap the int32 counts, pose counts to metres."""
+        """Raw encoder feedback to SI: unwrap the int32 counts (the pose is converted in ``read``, when fresh)."""
         raw = self.frames.position_raw
         if not self._have_counts:
             self._count = list(raw)
@@ -274,10 +283,6 @@ class YoubotCanHardware:
             self._count = [c + x for c, x in zip(counts, d, strict=True)]
             np.multiply(d, self._inv_tpr, out=self.delta)
         np.multiply(self._count, self._inv_tpr, out=self.angle)
-        p, chi = self.frames.pose_raw, self.feedback.chi
-        chi[0] = p[0] * POSE_UNIT_M
-        chi[1] = p[1] * POSE_UNIT_M
-        chi[2] = p[2] * POSE_UNIT_M
 
     def _ticks(self, velocity: Array) -> list[int]:
         """Drive velocities (rad/s) to increments/s, saturated to int32."""

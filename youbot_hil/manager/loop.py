@@ -190,8 +190,21 @@ class ControlLoop:
                 return DriveCommand.FAULT_STOP, tr.omega
             return DriveCommand.ENABLE, tr.omega
         notes: list[Note] = []
-        fresh = fb.pose_fresh and fb.complete
-        omega = tr.cycle(self.controller, now, fb.chi, fb.omega, fresh, fb.paired, verdict.hold, notes, fb.q)
+        # the trajectory at the time chi and the encoders were sampled (the SYNC), not when their frames were
+        # in: the feedback's latency varies (0.3 ms sd over the bus, +2.5 ms when a frame is lost and the
+        # read waits for its deadline), and chi_d(now) would pair chi with a chi_d up to 0.4 mm further on
+        omega = tr.cycle(
+            self.controller,
+            fb.t_sync,
+            fb.chi,
+            fb.omega,
+            fb.pose_fresh,
+            fb.complete,
+            fb.paired,
+            verdict.hold,
+            notes,
+            fb.q,
+        )
         for note in notes:
             self.reporter.note(note, self.controller.estimator.name)
         if self.controller.fault is not None or not np.isfinite(omega).all():  # never a non-finite command
@@ -223,7 +236,9 @@ class ControlLoop:
                 self.controller = self.setup.select(it.name, self.reporter.events)
             elif isinstance(it, Follow) and self.lifecycle.state in (State.ACTIVE, State.INACTIVE):
                 tracking = self.controller.phase is Phase.TRACKING and self.lifecycle.state is State.ACTIVE
-                started = self.tracker.offer(it.setpoint, now, self.hw.feedback.chi, tracking)
+                # on the tracker's clock, the feedback's sample time (see _update); ACTIVE and INACTIVE read it
+                t_sample = self.hw.feedback.t_sync if self._bus_ok else now
+                started = self.tracker.offer(it.setpoint, t_sample, self.hw.feedback.chi, tracking)
                 if started is not None:
                     self.reporter.note(started, self.controller.estimator.name)
 
