@@ -1,7 +1,8 @@
 """Accuracy on the paper's circle: offline (the model, no bus) and over the bus (all processes).
 
 Offline: every controller (STKF-FREN-SMC, the oracles of the nominal and of the true model with the same SMC, Broyden,
-fixed gains, frozen J0), both modes, nominal, with 0.1 mm pose noise, and with a 10 % link-length change
+fixed gains, frozen J0), both modes, nominal, with 0.1 mm pose noise (feedforward also with the emulator's
+0.02 mm, the bus rows' comparison), and with a 10 % link-length change
 in the middle of the first lap (oracle_nominal keeps the old model). Over the bus: the selectable
 controllers and both modes, and the emulator's faults (1 % frame loss, pose dropouts) during
 the circle. Metrics over the second lap; Jacobian error against the emulator's ground truth.
@@ -13,6 +14,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from firmware_sim.config import PoseSensorConfig
 from firmware_sim.evaluation.offline import OfflineSpec, run_offline
 from youbot_hil.control.controller import ControllerParams
 from youbot_hil.control.trajectory import Circle
@@ -20,6 +22,8 @@ from youbot_hil.evaluation.circle_run import CircleRun
 from youbot_hil.evaluation.circle_run import run as run_circle
 
 CONTROLLERS = ("stkf", "oracle_nominal", "oracle_true", "broyden", "fixed_gains", "frozen")
+EMULATOR_NOISE = "noise 0.02 mm (the emulator's)"  #: the offline scenario issue 13's bus goal compares with
+EMULATOR_POSE_NOISE_M = PoseSensorConfig().noise_m  #: the emulator's pose sensor, as it runs over the bus
 
 
 def _params(name: str, mode: str) -> ControllerParams:
@@ -34,9 +38,13 @@ def offline(quick: bool) -> list[dict[str, Any]]:
         ("noise 0.1 mm", {"pose_noise_m": 1e-4}),
         ("links +10 % at t = 10 s", {"link_change": 1.1, "link_change_at_s": 10.0}),
     ]
+    # the emulator's pose sensor (0.02 mm, 10 um quantum): what the bus rows are to be held against; in
+    # paper mode the law's own lag (5 mm) hides it, so feedforward only
+    emulator_noise = (EMULATOR_NOISE, {"pose_noise_m": EMULATOR_POSE_NOISE_M})
     rows = []
     for mode in ("paper",) if quick else ("paper", "feedforward"):
-        for scenario, kw in scenarios[:1] if quick and mode != "paper" else scenarios:
+        mode_scenarios = scenarios if mode == "paper" else [scenarios[0], emulator_noise, *scenarios[1:]]
+        for scenario, kw in mode_scenarios:
             for name in CONTROLLERS if not quick or scenario == "nominal" else ("stkf", "oracle_nominal"):
                 r = run_offline(OfflineSpec(controller=_params(name, mode), circle=Circle(), **kw))
                 s = r.summary()
@@ -71,7 +79,17 @@ def over_the_bus(quick: bool, workdir: Path | None = None) -> list[dict[str, Any
         ]
     rows: list[dict[str, Any]] = []
     for i, (name, mode, scenario, faults) in enumerate(runs):
-        spec = CircleRun(root / f"run{i}", controller=name, mode=mode, laps=2.0, duration=duration, faults=faults)
+        # the emulator SCHED_FIFO: it stands for drives and a sensor that a loaded host never starves (on a
+        # shared bench at nice 19 its stalls faulted the daemon, "PDOs missing", or showed as error)
+        spec = CircleRun(
+            root / f"run{i}",
+            controller=name,
+            mode=mode,
+            laps=2.0,
+            duration=duration,
+            faults=faults,
+            sim_cfg={"sched_fifo": True},
+        )
         try:
             r = run_circle(spec)
         except (RuntimeError, TimeoutError) as err:

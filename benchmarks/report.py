@@ -13,6 +13,7 @@ from typing import Any
 
 import matplotlib
 
+from benchmarks.accuracy import EMULATOR_NOISE
 from youbot_hil.hardware.canopen_master import CanopenConfig
 from youbot_hil.infra.canbus import CanConfig
 from youbot_hil.system.config import bus_budget
@@ -105,17 +106,19 @@ def _section(out: list[str], results: Path, name: str, title: str | None) -> Any
 
 def _bus_against_offline(out: list[str], bus: list[dict[str, Any]], offline: dict[str, Any] | None) -> None:
     """Issue 13's bus goal: the STKF in feedforward over the bus (nominal, 1 % frame loss) within 1.3x
-    of the same controller and mode offline (nominal)."""
+    of the same controller and mode offline, in the same scenario: with the emulator's pose noise (0.02 mm;
+    the offline nominal row has none). Results from before that row fall back to the nominal one, and say so."""
     if offline is None:
         return
-    ref = next(
-        (
-            r["rms_error_mm"]
-            for r in offline["result"]["rows"]
-            if (r["controller"], r["mode"], r["scenario"]) == ("stkf", "feedforward", "nominal")
-        ),
-        None,
-    )
+    rows_off = offline["result"]["rows"]
+
+    def offline_rms(scenario: str) -> float | None:
+        key = ("stkf", "feedforward", scenario)
+        return next((r["rms_error_mm"] for r in rows_off if (r["controller"], r["mode"], r["scenario"]) == key), None)
+
+    ref, against = offline_rms(EMULATOR_NOISE), "with the emulator's pose noise, 0.02 mm"
+    if ref is None:
+        ref, against = offline_rms("nominal"), "nominal: no pose noise, the emulator has 0.02 mm"
     rows = [r for r in bus if (r["controller"], r["mode"]) == ("stkf", "feedforward") and "rms_error_mm" in r]
     if ref is None or not rows:
         return
@@ -123,8 +126,8 @@ def _bus_against_offline(out: list[str], bus: list[dict[str, Any]], offline: dic
     said = ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items())
     held = all(v <= 1.3 for v in ratios.values())
     out.append(
-        f"\nSTKF in feedforward over the bus against offline (nominal, {ref:.3f} mm; offline has no pose "
-        f"noise, the emulator 0.02 mm): {said}. Goal: within 1.3x: **{'yes' if held else 'no'}**.\n"
+        f"\nSTKF in feedforward over the bus against offline ({against}: {ref:.3f} mm): {said}. "
+        f"Goal: within 1.3x: **{'yes' if held else 'no'}**.\n"
     )
 
 

@@ -256,10 +256,10 @@ class Emulator:
     def _physics_to(self, now: float) -> None:
         """Physics exactly up to now: the 1 ms steps, then the part of one step left (the integration is
         exact for any length). A SYNC latches encoders and pose at its own time, as real drives and a
-        tracker do; at the last whole step instead, the sample was up to 1 ms old, a random age (the
-        SYNCs' phase drifts against the physics grid) that put 0.045 mm RMS of timing noise into chi on
-        the paper's circle (0.16 m/s) and into the pair (Delta q, Delta chi). The next steps count from here,
-        so the drives' new targets (applied at this SYNC) act from it too."""
+        tracker do; at the last whole step instead, the sample was up to 1 ms old (0.16 mm along the
+        paper's circle), an age that jumps as the SYNC's arrival jitters across the grid: over the bus
+        the tracking error followed the feedback latency by 0.13 mm per ms. The next steps count from
+        here, so the drives' new targets (applied at this SYNC) act from it too."""
         self._advance(now)
         rest = now - self._phys_t
         if rest > 0.0:
