@@ -72,7 +72,8 @@ class _Run:
 
     def step(self, complete: bool, measured: np.ndarray) -> np.ndarray:
         notes: list[Note] = []
-        command = self.tracker.cycle(self.ctrl, self.now, self.chi, measured, True, complete, True, False, notes).copy()
+        fb = Feedback(t_sync=self.now, chi=self.chi, omega=measured, pose_fresh=True, complete=complete)
+        command = self.tracker.cycle(self.ctrl, fb, False, notes).copy()
         # the next SYNC: the drives applied this command over the period
         self.chi = self.chi + self.J @ command * TS
         self.applied = command
@@ -129,7 +130,8 @@ def test_a_cycle_without_a_fresh_pose_keeps_the_last_command_and_is_no_sample() 
     last = run.applied.copy()
     fed = len(run.fed)
     notes: list[Note] = []
-    held = run.tracker.cycle(run.ctrl, run.now, run.chi, run.applied, False, True, True, False, notes)
+    stale = Feedback(t_sync=run.now, chi=run.chi, omega=run.applied, pose_fresh=False, complete=True)
+    held = run.tracker.cycle(run.ctrl, stale, False, notes)
     assert np.array_equal(held, last) and len(run.fed) == fed
 
 

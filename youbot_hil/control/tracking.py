@@ -20,6 +20,7 @@ sample again. A cycle without a fresh pose keeps the last command.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -99,6 +100,18 @@ class Reprobe:
 Note = Started | StreamStopped | ProbeDone | Reprobe
 
 
+class Sensed(Protocol):
+    """What the tracker reads of a cycle's feedback (the hardware's Feedback is one)."""
+
+    t_sync: float  #: when chi and the encoders were sampled (the SYNC): the trajectory's clock
+    chi: Array  #: the end effector's position, from the last fresh pose
+    pose_fresh: bool  #: the pose is new this cycle
+    complete: bool  #: every drive's feedback came
+    paired: bool  #: the pose answers the SYNC as the last one did
+    omega: Array  #: joint velocities over the last period (measured)
+    q: Array  #: joint positions (odometry, arm joints), for the controller's limits
+
+
 class Tracker:
     """One activation's timeline and the controller step of each of its cycles."""
 
@@ -150,25 +163,12 @@ class Tracker:
         approach = self.traj.first.duration if isinstance(self.traj, Sequenced) else 0.0
         return Started(sp.seq, sp.target.kind, approach, self.traj.duration)
 
-    def cycle(
-        self,
-        ctrl: TaskSpaceController,
-        now: float,
-        chi: Array,
-        omega_measured: Array,
-        fresh: bool,
-        complete: bool,
-        paired: bool,
-        hold: bool,
-        notes: list[Note],
-        q: Array | None = None,
-    ) -> Array:
+    def cycle(self, ctrl: TaskSpaceController, fb: Sensed, hold: bool, notes: list[Note]) -> Array:
         """omega for this cycle of an active robot; notes gets what the operator should hear of.
 
-        ``fresh``: this cycle's pose is new; ``complete``: every drive's feedback came;
-        ``paired``: the pose answers the SYNC as the last one did; ``hold``: the pose is stale, do
-        not move; ``q``: the joint positions (odometry, arm joints) for the controller's limits.
+        ``fb``: the cycle's feedback (see Sensed); ``hold``: the pose is stale, do not move.
         """
+        now, chi = fb.t_sync, fb.chi
         if ctrl.phase is Phase.IDLE:
             ctrl.start()
             self._gap = True
@@ -178,19 +178,19 @@ class Tracker:
             self.phase = "holding"
             self.omega[...] = 0.0
             return self.omega
-        if not fresh:
+        if not fb.pose_fresh:
             ctrl.mark_gap()  # keep the last command this cycle; a hold follows if it persists
             self._gap = True
             return self.omega
-        if not paired:
+        if not fb.paired:
             self._gap = True
         if self._gap:  # no difference over a full period yet: the next cycle will have one
             self._gap = False
             ctrl.mark_gap()
-        # a drive's lost frame leaves its delta at 0 now and spanning two periods next cycle: omega_measured
+        # a drive's lost frame leaves its delta at 0 now and spanning two periods next cycle: fb.omega
         # is not the motion over this period in either, so neither is a sample (the law still acts on chi)
-        sample = complete and self._was_complete
-        self._was_complete = complete
+        sample = fb.complete and self._was_complete
+        self._was_complete = fb.complete
         if ctrl.phase is Phase.TRACKING:
             if self.phase == "probing":
                 notes.append(ProbeDone(self._probe_cycles))
@@ -215,7 +215,7 @@ class Tracker:
             self.chi_d_dot[...] = 0.0
             self._probe_cycles = self._probe_cycles + 1 if self.phase == "probing" else 1
             self.phase = "probing"
-        self.omega[...] = ctrl.step(chi, omega_measured, self.chi_d, self.chi_d_dot, q, sample)
+        self.omega[...] = ctrl.step(chi, fb.omega, self.chi_d, self.chi_d_dot, fb.q, sample)
         if ctrl.reprobe_reason is not None:  # the trajectory is not resumed on a new estimate: hold here
             notes.append(Reprobe(ctrl.reprobe_reason))
             ctrl.reprobe_reason = None

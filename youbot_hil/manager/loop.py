@@ -128,8 +128,7 @@ class ControlLoop:
         return 0
 
     def _wait(self, deadline: float) -> None:
-        """Collect garbage if due, let the hardware serve its bus until just before the deadline, then
-        sleep to it exactly."""
+        """Collect garbage if due, let the hardware serve its bus until just before the deadline, sleep to it."""
         self.collector.in_slack(deadline - self.clock.monotonic())
         if self._bus_ok or self.lifecycle.state is State.CONFIGURING:
             try:
@@ -190,21 +189,9 @@ class ControlLoop:
                 return DriveCommand.FAULT_STOP, tr.omega
             return DriveCommand.ENABLE, tr.omega
         notes: list[Note] = []
-        # the trajectory at the time chi and the encoders were sampled (the SYNC), not when their frames were
-        # in: the feedback's latency varies (0.3 ms sd over the bus, +2.5 ms when a frame is lost and the
-        # read waits for its deadline), and chi_d(now) would pair chi with a chi_d up to 0.4 mm further on
-        omega = tr.cycle(
-            self.controller,
-            fb.t_sync,
-            fb.chi,
-            fb.omega,
-            fb.pose_fresh,
-            fb.complete,
-            fb.paired,
-            verdict.hold,
-            notes,
-            fb.q,
-        )
+        # chi_d at fb.t_sync, when chi was sampled: the frames' latency varies (+2.5 ms when one is lost
+        # and the read waits for its deadline), and chi_d(now) would lead chi by up to 0.4 mm
+        omega = tr.cycle(self.controller, fb, verdict.hold, notes)
         for note in notes:
             self.reporter.note(note, self.controller.estimator.name)
         if self.controller.fault is not None or not np.isfinite(omega).all():  # never a non-finite command
@@ -236,8 +223,7 @@ class ControlLoop:
                 self.controller = self.setup.select(it.name, self.reporter.events)
             elif isinstance(it, Follow) and self.lifecycle.state in (State.ACTIVE, State.INACTIVE):
                 tracking = self.controller.phase is Phase.TRACKING and self.lifecycle.state is State.ACTIVE
-                # on the tracker's clock, the feedback's sample time (see _update); ACTIVE and INACTIVE read it
-                t_sample = self.hw.feedback.t_sync if self._bus_ok else now
+                t_sample = self.hw.feedback.t_sync if self._bus_ok else now  # the tracker's clock (see _update)
                 started = self.tracker.offer(it.setpoint, t_sample, self.hw.feedback.chi, tracking)
                 if started is not None:
                     self.reporter.note(started, self.controller.estimator.name)
@@ -300,8 +286,6 @@ class ControlLoop:
     def _on_transition(self, old: State, new: State, reason: str) -> None:
         self.reporter.transition(old.value, new.value, reason, new is State.FAULT)
         self.notifier.status(new.value if new is not State.FAULT else f"fault: {reason}")
-
-    # ================================================================= shutdown
 
     def _shutdown(self) -> None:
         """SIGTERM: quick stop, wait for the drives to stop (bounded), disable, NMT stop."""
