@@ -18,13 +18,13 @@ import errno
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import can
 from canopen import objectdictionary as odmod
 
 from youbot_hil.hardware.interface import Emergency, Feedback, HardwareError
-from youbot_hil.infra.canbus import open_bus, send_batch
+from youbot_hil.infra.canbus import BatchReceiver, batch_receiver, open_bus, send_batch
 from youbot_hil.protocol.canopen import EMCY_BASE, HEARTBEAT_BASE, SDO_TX_BASE, SYNC_COB, NmtState
 from youbot_hil.protocol.pdo import DRIVE_RPDOS, DRIVE_TPDOS, POSE_TPDOS, rpdo_codec, tpdo_codec
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, MASTER_NODE_ID, N_DRIVES, NODE_ORDER, POSE_NODE_ID
@@ -121,6 +121,7 @@ class CanopenFrames:
     ) -> None:
         self.bus_spec = bus_spec
         self.bus: can.BusABC | None = None
+        self._recv_batch: BatchReceiver | None = None
         self._send_lock = threading.Lock()
         self.fb = feedback  # heartbeats and NMT states land here as they come
         self.emergencies: list[Emergency] = []  #: EMCY frames not yet handed to a cycle's feedback
@@ -170,6 +171,7 @@ class CanopenFrames:
         self.close()
         try:
             self.bus = open_bus(self.bus_spec)
+            self._recv_batch = batch_receiver(self.bus)
         except (can.CanError, OSError, ValueError) as err:
             raise classify(err, f"open {self.bus_spec}") from err
 
@@ -179,6 +181,7 @@ class CanopenFrames:
             with contextlib.suppress(can.CanError, OSError):
                 self.bus.shutdown()
             self.bus = None
+            self._recv_batch = None
 
     def _send_msg(self, msg: can.Message, action: str) -> None:
         bus = self.bus
@@ -197,8 +200,10 @@ class CanopenFrames:
 
     def sync(self) -> None:
         """Take what is queued (late frames of earlier cycles), send SYNC, start a new cycle."""
-        while (msg := self._recv(0.0)) is not None:
-            self._dispatch(msg)
+        dispatch = self._dispatch
+        while msgs := self._recv(0.0):
+            for msg in msgs:
+                dispatch(msg)
         self.received = 0
         self.syncs += 1
         self.t_sync = time.monotonic()
@@ -226,13 +231,15 @@ class CanopenFrames:
 
     # ------------------------------------------------------------------ receive
 
-    def _recv(self, timeout: float) -> can.Message | None:
-        bus = self.bus
-        if bus is None:
+    def _recv(self, timeout: float) -> Sequence[can.Message]:
+        """The frames that came within ``timeout``: a whole read's on a bus that batches (the hub's),
+        one frame elsewhere; a Python call per read instead of per frame is what the hub's batch saves."""
+        recv = self._recv_batch
+        if recv is None:
             time.sleep(timeout)
-            return None
+            return ()
         try:
-            return bus.recv(timeout)
+            return recv(timeout)
         except (can.CanError, OSError) as err:
             raise classify(err, "receive") from err
 
@@ -240,28 +247,31 @@ class CanopenFrames:
         """Receive until this cycle's frames are all in or the monotonic deadline passes.
 
         Past the deadline, frames already queued are still taken: when the loop itself was
-        late (descheduled), they arrived in time.
+        late (descheduled), they arrived in time. The frames that came with the last expected one
+        (a heartbeat in the same read) are handled with it, in order, instead of in ``serve``.
         """
         mask = self.expected_mask
+        dispatch = self._dispatch
         while self.received & mask != mask:
             left = deadline - time.monotonic()
-            msg = self._recv(max(left, 0.0))
-            if msg is not None:
-                self._dispatch(msg)
-            elif left <= 0.0:
+            msgs = self._recv(max(left, 0.0))
+            for msg in msgs:
+                dispatch(msg)
+            if not msgs and left <= 0.0:
                 break
         self.accounting.cycle(self.syncs, self.tpdo_rx, self.received)
         return self.received & mask == mask
 
     def serve(self, until: float) -> None:
-        """Handle heartbeats, EMCY, SDO and late frames until the monotonic time ``until``."""
+        """Handle heartbeats, EMCY, SDO and late frames until the monotonic time ``until``: blocked on
+        the bus between frames (a wait with a timeout, never a poll)."""
+        dispatch = self._dispatch
         while True:
             left = until - time.monotonic()
             if left <= 0.0:
                 return
-            msg = self._recv(left)
-            if msg is not None:
-                self._dispatch(msg)
+            for msg in self._recv(left):
+                dispatch(msg)
 
     def node_received(self, index: int) -> bool:
         """Both TPDOs of node NODE_ORDER[index] arrived this cycle."""

@@ -8,14 +8,15 @@ A socketcand bus is opened with the project's own python-can interface ``youbot_
 (infra/hubcan.py, registered through python-can's ``can.interface`` entry point): one TCP write per
 batch of frames, one read per burst. ``socketcand://HOST:PORT?client=python-can`` opens python-can's
 own ``socketcand`` client instead, ``?nodelay=0`` leaves Nagle's algorithm on (both for the bus-path
-bench). :func:`send_batch` sends a cycle's frames in one write where the bus can, one by one elsewhere.
+bench). :func:`send_batch` sends a cycle's frames in one write where the bus can, one by one elsewhere;
+:func:`batch_receiver` takes every frame of one read where the bus can, one frame per call elsewhere.
 """
 
 from __future__ import annotations
 
 import logging
 import socket
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 from urllib.parse import parse_qs, urlsplit
@@ -123,3 +124,25 @@ def send_batch(bus: can.BusABC, msgs: Sequence[can.Message]) -> None:
     send = bus.send
     for m in msgs:
         send(m)
+
+
+BatchReceiver = Callable[[float], "Sequence[can.Message]"]
+
+
+def batch_receiver(bus: can.BusABC) -> BatchReceiver:
+    """A function of a timeout (s) giving the frames received within it, in order (empty: none came).
+
+    On a bus that can hand over a whole read (the hub's ``recv_batch``) every frame of one read; on any
+    other (SocketCAN, virtual) what one ``recv`` gives, as one frame at a time always did. Chosen once,
+    when the bus is opened, so that the receive loop asks no question per frame.
+    """
+    batch: BatchReceiver | None = getattr(bus, "recv_batch", None)
+    if batch is not None:
+        return batch
+    recv = bus.recv
+
+    def one(timeout: float) -> Sequence[can.Message]:
+        msg = recv(timeout)
+        return () if msg is None else (msg,)
+
+    return one

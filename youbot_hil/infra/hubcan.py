@@ -7,8 +7,11 @@ that client costs the daemon its CPU on loopback:
 
 - receive: one ``recv`` of up to 64 KiB takes every frame the hub wrote (python-can's reads 1024 bytes
   and re-scans a str buffer per frame); a read is tried before waiting, so a burst costs no ``select``;
+  one ``findall`` parses the whole read; :meth:`recv_batch` hands over every frame of a read at once
+  (BusABC.recv's bookkeeping and a Python call per frame were most of a cycle's receive cost);
 - send: :meth:`send_batch` puts a cycle's frames in one TCP write (python-can's sends one write per
-  frame); :meth:`send` is one write, as before;
+  frame); :meth:`send` is one write, as before; data bytes are written by ``bytes.hex`` (two digits
+  each, which socketcand and the hub read as python-can's one-or-two);
 - TCP_NODELAY is on by default (``nodelay=False`` turns it off, for the bus-path bench).
 
 Only classic CAN data frames; a frame line it cannot parse is dropped and counted (``bad_lines``).
@@ -16,7 +19,6 @@ Only classic CAN data frames; a frame line it cannot parse is dropped and counte
 
 from __future__ import annotations
 
-import binascii
 import errno
 import re
 import select
@@ -29,8 +31,11 @@ import can
 
 _RECV: Final = 65536
 _MAX_PENDING: Final = 4096  #: bytes of an unterminated message kept before the buffer is dropped
-#: ``< frame ID SECONDS.USECONDS DATAHEX >`` as the hub writes it (hex data of an even length, maybe empty)
-_FRAME: Final = re.compile(rb"< frame ([0-9A-Fa-f]{1,8}) ([0-9]+\.[0-9]+) ((?:[0-9A-Fa-f]{2}){0,8}) ?>")
+#: ``< frame ID SECONDS.USECONDS DATAHEX >`` as the hub writes it (hex data of an even length, maybe empty).
+#: A str pattern over the read decoded as latin-1 (one byte, one character: never fails, and garbage never
+#: matches the ASCII classes): findall on str with float() and bytearray.fromhex() per frame takes about half
+#: the time of finditer on bytes with unhexlify (and python-can's copy of the bytes into a bytearray)
+_FRAME: Final = re.compile(r"< frame ([0-9A-Fa-f]{1,8}) ([0-9]+\.[0-9]+) ((?:[0-9A-Fa-f]{2}){0,8}) ?>")
 _SEND_STD: Final = "< send %03X %X %s >"
 _SEND_EXT: Final = "< send %08X %X %s >"
 
@@ -91,23 +96,17 @@ class HubBus(can.BusABC):
     def _parse(self, data: bytes) -> None:
         buf = self._buf + data if self._buf else data
         end = buf.rfind(b">") + 1  # complete messages end here; the rest waits for the next read
-        rx = self._rx
         channel = self.channel
         Message = can.Message
-        unhex = binascii.unhexlify
-        n = 0
-        for m in _FRAME.finditer(buf, 0, end):
-            ident = m[1]
-            rx.append(
-                Message(
-                    timestamp=float(m[2]),
-                    arbitration_id=int(ident, 16),
-                    is_extended_id=len(ident) != 3,
-                    data=unhex(m[3]),
-                    channel=channel,
-                )
-            )
-            n += 1
+        fromhex = bytearray.fromhex
+        # positional arguments (timestamp, id, extended, remote, error, channel, dlc, data): python-can's
+        # keyword parsing per frame cost as much as the rest of the constructor
+        frames = [
+            Message(float(ts), int(ident, 16), len(ident) != 3, False, False, channel, None, fromhex(data))
+            for ident, ts, data in _FRAME.findall(buf[:end].decode("latin-1"))
+        ]
+        self._rx.extend(frames)
+        n = len(frames)
         if n != buf.count(b"<", 0, end):  # something that is not a frame: an echo reply, or garbage
             self.bad_lines += buf.count(b"<", 0, end) - n - buf.count(b"< echo >", 0, end)
         rest = buf[end:]
@@ -139,26 +138,43 @@ class HubBus(can.BusABC):
             return self._rx.popleft()
         return super().recv(timeout)
 
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+    def recv_batch(self, timeout: float | None = None) -> list[can.Message]:
+        """Every frame already read, else those of the next read within ``timeout`` (empty: none came).
+
+        In bus order, filtered as :meth:`recv` filters. What canbus.batch_receiver uses on this bus: a
+        cycle's 20 TPDOs come in one or two reads, and one call per read instead of one per frame
+        spares the master's loop BusABC.recv's bookkeeping and a Python call per frame.
+        """
         rx = self._rx
-        if rx:
-            return rx.popleft(), False
+        if not rx:
+            self._fill(timeout)
+        out = list(rx)
+        rx.clear()
+        if self._filters is not None:
+            out = [m for m in out if self._matches_filters(m)]
+        return out
+
+    def _fill(self, timeout: float | None) -> None:
+        """Read once if bytes are there, else wait up to ``timeout`` for them and read (rx may stay empty)."""
         if self._is_shutdown:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
         # a burst already in the socket costs no poll
-        if self._read(socket.MSG_DONTWAIT) and rx:
-            return rx.popleft(), False
-        if timeout is not None and timeout <= 0.0:
-            return None, False
+        if (self._read(socket.MSG_DONTWAIT) and self._rx) or (timeout is not None and timeout <= 0.0):
+            return
         try:
             # select, not poll: poll's timeout is in whole milliseconds (rounded up), and the loop serves the
             # bus up to a guard before the next cycle: 0.3 ms left must not become 1 ms
             ready, _, _ = select.select(self._fds, (), (), timeout)
         except OSError as err:
             raise can.CanOperationError(f"{self.channel_info}: receive failed: {err}") from err
-        if ready and self._read(socket.MSG_DONTWAIT) and rx:
-            return rx.popleft(), False
-        return None, False
+        if ready:
+            self._read(socket.MSG_DONTWAIT)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        rx = self._rx
+        if not rx:
+            self._fill(timeout)
+        return (rx.popleft() if rx else None), False
 
     # ------------------------------------------------------------------ send
 
@@ -167,11 +183,8 @@ class HubBus(can.BusABC):
         if msg.is_fd or msg.is_remote_frame or msg.is_error_frame:
             raise can.CanOperationError("the socketcand hub carries only classic CAN data frames")
         data = msg.data
-        return (_SEND_EXT if msg.is_extended_id else _SEND_STD) % (
-            msg.arbitration_id,
-            len(data),
-            " ".join(["%x" % b for b in data]),  # noqa: UP031 (the fastest spelling)
-        )
+        # one C call for the data bytes ("0f 00 e8 03"), where a %x per byte was most of a frame's cost
+        return (_SEND_EXT if msg.is_extended_id else _SEND_STD) % (msg.arbitration_id, len(data), data.hex(" "))
 
     def _write(self, text: str) -> None:
         try:

@@ -12,6 +12,7 @@ the schema; the TypedDicts below name the fields for the type checker.
 from __future__ import annotations
 
 import json
+import math
 from typing import TypedDict
 
 import numpy as np
@@ -74,18 +75,41 @@ class EstimatorDoc(TypedDict):
     failing_windows: int
 
 
+#: the JSON of the few strings a state carries (lifecycle, phase, controller, late cause: a handful of
+#: names each), kept so that a cycle encodes none of them; bounded, should a caller pass ever new ones
+_QUOTED: dict[str | None, str] = {}
+_QUOTED_MAX = 256
+
+
+def _quoted(text: str | None) -> str:
+    q = _QUOTED.get(text)
+    if q is None:
+        q = _dumps(text)
+        if len(_QUOTED) < _QUOTED_MAX:
+            _QUOTED[text] = q
+    return q
+
+
 def state_json(doc: StateDoc) -> bytes:
     """StateTelemetry; ValueError on a non-finite number (which never goes on the wire)."""
     times = (doc["t"], doc["stamp"], doc["traj_t"], doc["late_us"], doc["compute_us"], doc["latency_us"])
-    values = np.concatenate([times, *(doc[name] for name, _ in _VECTORS)])  # type: ignore[literal-required]
-    if values.shape != (6 + 31,) or not np.isfinite(values).all():
-        raise ValueError(f"state telemetry k={doc['k']}: a non-finite value or a vector of the wrong size")
+    # the vectors as one list of floats, without numpy's concatenate and isfinite (two arrays a cycle)
+    values: list[float] = []
+    for name, n in _VECTORS:
+        v = doc[name]  # type: ignore[literal-required]
+        part = v.tolist() if isinstance(v, np.ndarray) else list(v)
+        if len(part) != n:
+            raise ValueError(f"state telemetry k={doc['k']}: {name} has {len(part)} values, not {n}")
+        values += part
+    # the sum is finite exactly when every term is, unless finite terms overflow: only then the exact check
+    if not math.isfinite(sum(values) + sum(times)) and not all(map(math.isfinite, (*values, *times))):
+        raise ValueError(f"state telemetry k={doc['k']}: a non-finite value")
     return (
         _STATE
         % (
-            doc["k"], doc["t"], doc["stamp"], _dumps(doc["lifecycle"]), _dumps(doc["phase"]),
-            _dumps(doc["controller"]), doc["setpoint_seq"], doc["traj_t"], *values[6:].tolist(),
-            doc["late_us"], doc["compute_us"], doc["latency_us"], _dumps(doc["late_cause"]),
+            doc["k"], doc["t"], doc["stamp"], _quoted(doc["lifecycle"]), _quoted(doc["phase"]),
+            _quoted(doc["controller"]), doc["setpoint_seq"], doc["traj_t"], *values,
+            doc["late_us"], doc["compute_us"], doc["latency_us"], _quoted(doc["late_cause"]),
         )
     ).encode()  # fmt: skip
 
