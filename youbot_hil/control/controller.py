@@ -27,7 +27,7 @@ from youbot_hil.control.estimator import M_TASK, N_JOINT, Array, JacobianEstimat
 from youbot_hil.control.frozen import Frozen
 from youbot_hil.control.gains import FREN, FixedGains, FixedGainsParams, FRENParams, GainSchedule
 from youbot_hil.control.limits import ActuatorParams
-from youbot_hil.control.linalg import NotPositiveDefiniteError
+from youbot_hil.control.linalg import NotPositiveDefiniteError, all_finite
 from youbot_hil.control.oracle import Oracle
 from youbot_hil.control.probing import ProbeParams, Prober
 from youbot_hil.control.smc import SlidingModeLaw, SMCParams
@@ -183,7 +183,7 @@ class TaskSpaceController:
             e = np.subtract(chi, chi_d, out=self.e)  # e(k) = chi(k) - chi_d(k) (eq. 26)
             G = self.gains.update(e)  # eq. 31
             J = self.estimator.J
-            if not (np.isfinite(J).all() and math.isfinite(self.estimator.trace_p)):
+            if not (all_finite(J) and math.isfinite(self.estimator.trace_p)):
                 return self._refuse("J_hat or P not finite")
             self.omega[...] = self.smc.step(e, G, J, chi_d_dot, q)
             if not self.smc.finite:

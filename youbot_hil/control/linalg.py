@@ -15,6 +15,13 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
+def all_finite(a: Array) -> bool:
+    """``np.isfinite(a).all()`` for the small arrays of a cycle, at a twentieth of its cost (numpy makes a
+    temporary and reduces it): a sum of floats is finite exactly when every term is, unless finite terms
+    overflow, which the exact check then settles."""
+    return math.isfinite(sum(a.ravel().tolist())) or bool(np.isfinite(a).all())
+
+
 class NotPositiveDefiniteError(ArithmeticError):
     """A matrix that must be symmetric positive definite is not."""
 

@@ -31,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
 from youbot_hil.control.limits import N_ARM, ActuatorLimiter, ActuatorParams, JointLimits
-from youbot_hil.control.linalg import spd3_inverse, sym3_eigvals
+from youbot_hil.control.linalg import all_finite, spd3_inverse, sym3_eigvals
 
 Mode = Literal["paper", "feedforward"]
 
@@ -143,7 +143,7 @@ class SlidingModeLaw:
                 self.dropped[new] = True
                 Jw[:, new] = 0.0
                 self._solve(Jw, J, z, r_wz)
-        self.finite = bool(np.isfinite(omega).all()) and (q is None or bool(np.isfinite(q).all()))
+        self.finite = all_finite(omega) and (q is None or all_finite(q))
         if not self.finite:
             omega[...] = 0.0
             return omega

@@ -14,11 +14,11 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
 import structlog
 
 from youbot_hil.control.controller import Phase
 from youbot_hil.control.estimator import Array
+from youbot_hil.control.linalg import all_finite
 from youbot_hil.control.tracking import Note, Tracker
 from youbot_hil.hardware.interface import DriveCommand, Hardware, HardwareError, NodeIdentity
 from youbot_hil.infra.clock import SystemClock
@@ -194,7 +194,7 @@ class ControlLoop:
         omega = tr.cycle(self.controller, now, fb.chi, fb.omega, fresh, fb.paired, verdict.hold, notes, fb.q)
         for note in notes:
             self.reporter.note(note, self.controller.estimator.name)
-        if self.controller.fault is not None or not np.isfinite(omega).all():  # never a non-finite command
+        if self.controller.fault is not None or not all_finite(omega):  # never a non-finite command
             omega[...] = 0.0
             self._fault(f"controller: {self.controller.fault or 'omega not finite'}")
             return DriveCommand.FAULT_STOP, omega

@@ -15,9 +15,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 from pydantic import Field, model_validator
 
+from youbot_hil.control.linalg import all_finite
 from youbot_hil.hardware.interface import Feedback
 from youbot_hil.infra.config_files import Section
 from youbot_hil.protocol.canopen import NmtState, emcy_name
@@ -114,7 +114,7 @@ class Supervisor:
                 f"send errors for {fb.tx_error_cycles} cycles in a row: transmit queue full (ENOBUFS)"
             )
         for what, values in (("pose chi", fb.chi), ("joint-space velocity", fb.omega), ("joint positions q", fb.q)):
-            if not np.isfinite(values).all():
+            if not all_finite(values):
                 bad = [i for i, x in enumerate(values.tolist()) if not math.isfinite(x)]
                 v.fault = v.fault or f"non-finite feedback: {what}[{bad[0]}] = {values[bad[0]]}"
         if fb.pose_fresh:
