@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from youbot_hil.control.tracking import LimitsConfig, trajectory
+from youbot_hil.control.tracking import LimitsConfig, Tracker, trajectory
 from youbot_hil.control.trajectory import Circle, Hold, PointToPoint, Sequenced, Waypoints, start_of, with_approach
 from youbot_hil.protocol.messages import Setpoint
 
@@ -85,3 +85,21 @@ def test_admitted_setpoints_become_trajectories_with_an_approach() -> None:
     assert np.allclose(p, here)
     hold = Setpoint.model_validate_json(b'{"target": {"kind": "hold"}}')
     assert isinstance(trajectory(hold, here, LimitsConfig()), Hold)
+
+
+def test_a_stream_of_holds_keeps_the_first_hold_point() -> None:
+    """Each hold re-anchored at the measured chi would walk the robot by the pose noise: a hold while
+    holding keeps its point, a hold while moving stops where the tool is."""
+    tracker = Tracker(LimitsConfig(), None)
+    here = np.array([0.2, 0.0, 0.65])
+    rng = np.random.default_rng(0)
+    hold = Setpoint.model_validate_json(b'{"seq": 3, "target": {"kind": "hold"}}')
+    tracker.offer(hold, 0.0, here, tracking=True)
+    for k in range(1, 500):
+        tracker.offer(hold, k * 0.02, here + rng.normal(scale=2e-5, size=3), tracking=True)
+    assert isinstance(tracker.traj, Hold) and np.array_equal(tracker.traj.point, here)
+    circle = Setpoint.model_validate_json(b'{"seq": 4, "target": {"kind": "circle"}}')
+    tracker.offer(circle, 10.0, here, tracking=True)
+    moved = here + 0.01
+    tracker.offer(hold, 11.0, moved, tracking=True)
+    assert isinstance(tracker.traj, Hold) and np.array_equal(tracker.traj.point, moved) and tracker.seq == 3

@@ -153,8 +153,11 @@ class Tracker:
         return None
 
     def _start(self, sp: Setpoint | None, now: float, chi: Array) -> Started | None:
-        """Follow sp (None: hold here) from now."""
-        self.traj = trajectory(sp, chi.copy(), self.limits) if sp else Hold(chi)
+        """Follow sp (None: hold here) from now. A hold while holding keeps its point: anchored anew
+        at each measured chi, a stream of holds would walk the robot by the pose noise and the hold's
+        own error (1.9 mm in 60 s of a hostile sender's accepted holds)."""
+        if not (sp and isinstance(sp.target, HoldSetpoint) and isinstance(self.traj, Hold)):
+            self.traj = trajectory(sp, chi.copy(), self.limits) if sp else Hold(chi)
         self.t0 = now
         self.seq = sp.seq if sp else 0
         self._pending = None
