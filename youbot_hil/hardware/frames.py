@@ -273,10 +273,10 @@ class CanopenFrames:
             for msg in self._recv(left):
                 dispatch(msg)
 
-    def node_received(self, index: int) -> bool:
-        """Both TPDOs of node NODE_ORDER[index] arrived this cycle."""
-        bits = NODE_BITS[index]
-        return self.received & bits == bits
+    def nodes_received(self) -> list[bool]:
+        """Per node of NODE_ORDER: both its TPDOs arrived this cycle."""
+        received = self.received
+        return [received & bits == bits for bits in NODE_BITS]
 
     def _dispatch(self, msg: can.Message) -> None:
         self.frames_rx += 1

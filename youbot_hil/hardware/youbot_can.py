@@ -23,7 +23,7 @@ from pydantic import Field, field_validator
 
 from youbot_hil.hardware.canopen_master import BringUpError, CanopenConfig, CanopenMaster
 from youbot_hil.hardware.drive_states import DriveStates
-from youbot_hil.hardware.frames import NODE_BITS, CanopenFrames
+from youbot_hil.hardware.frames import CanopenFrames
 from youbot_hil.hardware.interface import BringUp, DriveCommand, Feedback, HardwareError
 from youbot_hil.hardware.odometry import Odometry
 from youbot_hil.infra.canbus import CanConfig
@@ -181,8 +181,7 @@ class YoubotCanHardware:
         fb.complete = complete
         fb.latency_s = frames.t_last_frame - frames.t_sync if complete else 0.0
         self._convert()
-        received = frames.received
-        fb.received[:] = [received & bits == bits for bits in NODE_BITS]  # frames.node_received, for all nodes
+        fb.received[:] = frames.nodes_received()
         self.states.decode(fb)
         valid = bool(frames.pose_status & POSE_VALID)
         fresh = fb.received[_POSE] and valid and frames.pose_counter != self._last_counter

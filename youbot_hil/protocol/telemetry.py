@@ -101,8 +101,7 @@ def state_json(doc: StateDoc) -> bytes:
         if len(part) != n:
             raise ValueError(f"state telemetry k={doc['k']}: {name} has {len(part)} values, not {n}")
         values += part
-    # the sum is finite exactly when every term is, unless finite terms overflow: only then the exact check
-    if not math.isfinite(sum(values) + sum(times)) and not all(map(math.isfinite, (*values, *times))):
+    if not (all(map(math.isfinite, values)) and all(map(math.isfinite, times))):
         raise ValueError(f"state telemetry k={doc['k']}: a non-finite value")
     return (
         _STATE
