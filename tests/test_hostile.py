@@ -111,8 +111,11 @@ def test_every_hostile_class_is_refused_once_and_the_robot_holds(stack_factory: 
 def test_floods_are_summed_up_and_the_daemon_keeps_its_state(stack_factory: type[Stack], tmp_path: Path) -> None:
     st = stack_factory().up()  # inactive, the default rate limits
     assert st.daemon is not None
+    # the recorder takes in the whole flood (the daemon forwards it): its memory must stay bounded too
+    rec = st.topo.start_recorder(tmp_path / "flood.mcap")
+    wait_until(lambda: '"recording"' in rec.text(), 30, "the recorder recording")
     before, seq0 = st.status(), st.event_seq()
-    rss0 = rss_mb(st.daemon.pid)
+    rss0, rec_rss0 = rss_mb(st.daemon.pid), rss_mb(rec.pid)
     t0 = time.monotonic()
     sent = run_sender(st, tmp_path, "--flood", "4", "--estops", "--seed", "1")
     after = settled(st, ("rejected", "inbound_dropped", "estops"))
@@ -127,6 +130,8 @@ def test_floods_are_summed_up_and_the_daemon_keeps_its_state(stack_factory: type
     assert st.status()["lifecycle"] == "inactive" and st.daemon.alive()
     assert all(s["lifecycle"] == "inactive" for s in st.states_since(t0))
     assert rss_mb(st.daemon.pid) - rss0 < RSS_GROWTH_MB
+    assert rec.alive() and rss_mb(rec.pid) - rec_rss0 < RSS_GROWTH_MB
+    assert rec.stop() == 0
 
 
 def test_rss_growth_tells_a_buffer_filling_early_from_a_leak() -> None:

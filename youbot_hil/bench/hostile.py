@@ -204,13 +204,14 @@ def run(seconds: float = 60.0, workdir: Path | None = None) -> dict[str, Any]:
     root = Path(workdir or tempfile.mkdtemp(prefix="bench-hostile-"))
     quiet = one_run(seconds, False, root / "quiet")
     attacked = one_run(seconds, True, root / "attack")
-    growth = [v for v in attacked["rss_growth_after_settling_mb"].values() if v is not None]
-    daemon = attacked["rss_growth_mb"].get("daemon")
+    growth = [v for v in attacked["rss_growth_mb"].values() if v is not None]
+    settled = [v for v in attacked["rss_growth_after_settling_mb"].values() if v is not None]
     goals = {
         "no process crashed": attacked["crashes"] == 0 and attacked["lifecycle_after"] == "active",
         f"motion under {MOTION_MM:g} mm": attacked["motion_mm"] < MOTION_MM,
-        f"daemon RSS growth under {RSS_MB:g} MB": daemon is not None and daemon < RSS_MB,
-        f"no process grows by {RSS_MB:g} MB once its buffers are full": bool(growth) and max(growth) < RSS_MB,
+        # every process, buffers included (the goal), and once they are full (a leak)
+        f"every process's RSS growth under {RSS_MB:g} MB": len(growth) == 3 and max(growth) < RSS_MB,
+        f"no process grows by {RSS_MB:g} MB once its buffers are full": len(settled) == 3 and max(settled) < RSS_MB,
         "status p99 within 3 periods": attacked["status_rtt_p99_periods"] <= 3.0,
         # the daemon's own share: periods it skipped beyond those the floor beside it skipped
         "skipped periods at most 2x the quiet run": _own(attacked) <= 2 * _own(quiet) + 2,

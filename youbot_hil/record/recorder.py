@@ -31,6 +31,7 @@ import structlog
 import zenoh
 
 from youbot_hil.infra import logs
+from youbot_hil.infra.allocator import return_big_blocks
 from youbot_hil.infra.canbus import open_bus
 from youbot_hil.infra.events import LINGER_S, EventLog, event_publisher
 from youbot_hil.infra.zenoh_session import SessionError, ZenohConfig, open_session, tool_config
@@ -42,7 +43,8 @@ from youbot_hil.record.sink import McapSink, RecordingError, output_base
 
 log = structlog.get_logger("youbot_hil.record")
 
-INBOX_BYTES: Final = 4 << 20  #: bytes held while the loop is busy; past it samples are dropped and counted
+INBOX_BYTES: Final = 2 << 20  #: bytes held while the loop is busy (about a second of the robot's own traffic);
+#: past it samples are dropped and counted
 
 
 def status_key(keys: Keys) -> str:
@@ -60,6 +62,7 @@ def connect_config(endpoints: list[str], user: str | None = None, password_file:
 def run(opts: RecordOptions) -> int:
     """Record until SIGTERM/SIGINT or a write error; the exit code."""
     stop = StopRequest()  # from the start: a stop during start-up still finishes the file
+    return_big_blocks()  # before any thread: the inbox's and the chunks' buffers go back to the OS when freed
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     logs.configure(opts.config.logging.level, opts.config.logging.format)
@@ -96,7 +99,8 @@ def _record(opts: RecordOptions, keys: Keys, session: zenoh.Session, stop: StopR
 
 def _record_to(opts: RecordOptions, keys: Keys, session: zenoh.Session, stop: StopRequest, events: EventLog) -> int:
     inbox = Inbox(INBOX_BYTES)
-    sub = session.declare_subscriber(f"{keys.root}/**", inbox)
+    # direct: on Zenoh's own thread, so that nothing queues without bound before the inbox
+    sub = session.declare_subscriber(f"{keys.root}/**", zenoh.handlers.Callback(inbox, indirect=False))
     status = session.declare_queryable(status_key(keys), zenoh.handlers.RingChannel(16))
     try:
         sink = McapSink(

@@ -54,7 +54,10 @@ class Inbox:
     Filled by a callback on Zenoh's thread, which the daemon's loop avoids (it would take the GIL at
     the sender's pace) but the recorder can afford: it keeps no deadline, and only a callback can
     bound the bytes held (a RingChannel counts samples, and a sender can make each one 128 KiB)
-    and count exactly what it had to drop.
+    and count exactly what it had to drop. The callback must be direct
+    (``zenoh.handlers.Callback(inbox, indirect=False)``): zenoh-python's default hands each sample to a
+    Python thread of its own through a queue with no bound, in front of this one, where a flood
+    piled up 10-15 MB before the inbox saw it.
     """
 
     def __init__(self, max_bytes: int) -> None:

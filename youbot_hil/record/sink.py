@@ -25,7 +25,7 @@ from mcap.writer import CompressionType, Writer
 from youbot_hil import __version__
 from youbot_hil.record.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING
 
-CHUNK_BYTES: Final = 4 * 1024 * 1024  #: a chunk also closes when it holds this much (uncompressed)
+CHUNK_BYTES: Final = 1 << 20  #: a chunk also closes when it holds this much (uncompressed; mcap's default)
 
 
 class RecordingError(Exception):
