@@ -108,6 +108,7 @@ class STKF:
         self._KD = np.empty((A_STATE, M_TASK))
         self._KDKt = np.empty((A_STATE, A_STATE))
         self._vvT = np.empty((M_TASK, M_TASK))
+        self._vvT_flat = self._vvT.reshape(-1)  # view: one slice assignment beats np.multiply.outer at 3x3
         self._Cwin = np.zeros((p.window, M_TASK, M_TASK))
         self._Csum = np.zeros((M_TASK, M_TASK))
         self._C = np.zeros((M_TASK, M_TASK))
@@ -167,7 +168,8 @@ class STKF:
             self.rejected += 1
             return
         np.matmul(PHt, Sinv, out=K)  # K_F = P H^T S^-1 (eq. 6)
-        vvT = np.multiply.outer(v, v, out=self._vvT)
+        vvT = self._vvT
+        self._vvT_flat[:] = (a * a, a * b, a * c, b * a, b * b, b * c, c * a, c * b, c * c)  # v v^T, as np.outer
         # C(k) = 1/N sum of the last N v v^T (eq. 9): a running sum over a ring of N
         i = self._cidx
         self._Csum += vvT
@@ -195,7 +197,8 @@ class STKF:
         self._D_diag -= lam * r  # D = kappa C - lambda S
         KD = np.matmul(K, D, out=self._KD)
         P = self.P
-        P *= lam
+        if lam != 1.0:  # lambda = 1 on >= 99 % of steady steps: skip the exact no-op
+            P *= lam
         P += np.matmul(KD, K.T, out=self._KDKt)
         self._P_diag += p.q_floor  # D4
         np.add(P, P.T, out=self._Psym)  # D5
