@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -136,7 +137,8 @@ def run(
                         break
                     # a daemon that left tracking did less work: its numbers would flatter the variant
                     res = {"failed": "left tracking during the measurement", **dict.fromkeys(PROCS)}
-                except (RuntimeError, TimeoutError, OSError) as err:  # a broken stack costs its run only
+                # a broken stack (no status answer, a process that outlives SIGKILL) costs its run only
+                except (RuntimeError, TimeoutError, OSError, subprocess.SubprocessError) as err:
                     res = {"failed": f"{type(err).__name__}: {str(err).splitlines()[0]}", **dict.fromkeys(PROCS)}
             per[v.name].append(res)
             if echo:
