@@ -57,6 +57,9 @@ def run(
             states: list[dict[str, Any]] = []
             timing: list[dict[str, Any]] = []
             start_tracking(tool, {"kind": "circle", "radius": 0.5, "height": 0.55, "laps": 1000, "duration": 20_000})
+            # the counters of the bring-up (activate, probe, the setpoint taken): the window starts here,
+            # with the floor's, so that both count the same stretch of time
+            bring_up = tool.status()["counters"]
             procs = {p.name: p for p in topo.procs}
             start = {n: procfs.sample(p.pid) for n, p in procs.items()}
             rss_series: dict[str, list[tuple[float, float]]] = {n: [] for n in procs}
@@ -97,8 +100,8 @@ def run(
             "floor_policy": fl["policy"],
             "jitter_ratio_p50": j["p50"] / max(fl["jitter_p50_us"], 1e-9),
             "jitter_ratio_p99": j["p99"] / max(fl["jitter_p99_us"], 1e-9),
-            "overruns": int(status["counters"]["overruns"]),
-            "skipped_periods": int(status["counters"]["skipped_periods"]),
+            "overruns": int(status["counters"]["overruns"] - bring_up["overruns"]),
+            "skipped_periods": int(status["counters"]["skipped_periods"] - bring_up["skipped_periods"]),
             "floor_overruns": int(fl["overruns"]),
             "floor_skipped_periods": int(fl["skipped_periods"]),
             "missed_pdos": int(sum(last_timing.get("missed_frames", {}).values())),  # node-cycles past the deadline
@@ -115,7 +118,11 @@ def run(
             "workdir": str(tmp),
         }
     )
-    out.update(attribution(tracked, status["counters"], fl, 1.0 / rate))
+    window = {k: v - bring_up.get(k, 0) for k, v in status["counters"].items() if isinstance(v, int)}
+    out.update(attribution(tracked, window, fl, 1.0 / rate))
+    # reported apart: the lifecycle's transitions (activation, the probe's fit, the setpoint's trajectory)
+    # run in the loop once each (in the runs of 2026-12-20, every own-work overrun was one of them)
+    out["bring_up_overruns_by_cause"] = {c: n for c in CAUSES if (n := bring_up.get(f"overruns_{c}", 0))}
     out["pass"] = bool(out["jitter_ratio_p50"] <= 1.5 and out["jitter_ratio_p99"] <= 1.5 and out["lost_pdos"] == 0)
     return out
 
