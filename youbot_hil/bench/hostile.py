@@ -2,17 +2,17 @@
 
 Two runs of the whole stack (emulator, daemon, recorder) holding an active robot for the same
 time, the second under the hostile sender's flood (every payload class and hypothesis-fuzzed
-ones, no estop: the robot is to stay active). In both, a probe client asks for the status about
-every 50 ms, and the timing floor (bench.floor) sleeps beside the daemon, to show what the platform
+ones, no estop: the robot is to stay active). In both, a probe client asks for the status every
+40-60 ms, and the timing floor (bench.floor) sleeps beside the daemon, to show what the platform
 itself does to a periodic process under that load. The daemon and the emulator run SCHED_FIFO,
 as the daemon is deployed and as drives are never starved; the sender runs niced, as on another
 machine. Reported per run: processes alive, the largest motion of the end effector (nothing
 accepted asks it to move: the flood's hold setpoints say stay), RSS growth of every process
 (RssTrace: medians of quarters of the run, not point samples), status round trips in periods
 (p50, p99), skipped periods, the floor's; and the ratio of the attack's skipped periods to the
-quiet run's. Goal: 0 crashes, 0 mm of motion, the daemon's RSS growth < 10 MB and no process
-growing by 10 MB once its buffers have filled (the recorder's inbox and MCAP chunk fill some
-seconds into the flood: growth from the second quarter of the run to the last), status p99
+quiet run's. Goal: 0 crashes, 0 mm of motion, every process's RSS growth < 10 MB, buffers
+included, and none growing by 10 MB once its buffers have filled (the recorder's inbox and MCAP
+chunk fill some seconds into the flood: growth from the second quarter of the run to the last), status p99
 within 3 periods, skipped periods at most 2x the quiet run's (+ 2 for a run that skipped none).
 """
 
@@ -204,14 +204,16 @@ def run(seconds: float = 60.0, workdir: Path | None = None) -> dict[str, Any]:
     root = Path(workdir or tempfile.mkdtemp(prefix="bench-hostile-"))
     quiet = one_run(seconds, False, root / "quiet")
     attacked = one_run(seconds, True, root / "attack")
-    growth = [v for v in attacked["rss_growth_mb"].values() if v is not None]
-    settled = [v for v in attacked["rss_growth_after_settling_mb"].values() if v is not None]
+    growth = list(attacked["rss_growth_mb"].values())  # None: a process gone before its trace was long enough
+    settled = list(attacked["rss_growth_after_settling_mb"].values())
     goals = {
         "no process crashed": attacked["crashes"] == 0 and attacked["lifecycle_after"] == "active",
         f"motion under {MOTION_MM:g} mm": attacked["motion_mm"] < MOTION_MM,
         # every process, buffers included (the issue's goal), and once they are full (a leak)
-        f"every process's RSS growth under {RSS_MB:g} MB": len(growth) == 3 and max(growth) < RSS_MB,
-        f"no process grows by {RSS_MB:g} MB once its buffers are full": len(settled) == 3 and max(settled) < RSS_MB,
+        f"every process's RSS growth under {RSS_MB:g} MB": all(g is not None and g < RSS_MB for g in growth),
+        f"no process grows by {RSS_MB:g} MB once its buffers are full": all(
+            g is not None and g < RSS_MB for g in settled
+        ),
         "status p99 within 3 periods": attacked["status_rtt_p99_periods"] <= 3.0,
         # the daemon's own share: periods it skipped beyond those the floor beside it skipped
         "skipped periods at most 2x the quiet run": _own(attacked) <= 2 * _own(quiet) + 2,

@@ -81,6 +81,7 @@ def run(
             status = tool.status()
     finally:
         topo.stop_all()
+    window = {k: int(v) - int(bring_up.get(k, 0)) for k, v in status["counters"].items()}  # since tracking began
     tracked = [s for s in states if s["lifecycle"] == "active"]
     late = np.array([s["late_us"] for s in tracked])
     j = percentiles(late, "", qs=(50, 99, 99.9), empty=0.0)
@@ -100,8 +101,8 @@ def run(
             "floor_policy": fl["policy"],
             "jitter_ratio_p50": j["p50"] / max(fl["jitter_p50_us"], 1e-9),
             "jitter_ratio_p99": j["p99"] / max(fl["jitter_p99_us"], 1e-9),
-            "overruns": int(status["counters"]["overruns"] - bring_up["overruns"]),
-            "skipped_periods": int(status["counters"]["skipped_periods"] - bring_up["skipped_periods"]),
+            "overruns": window["overruns"],
+            "skipped_periods": window["skipped_periods"],
             "floor_overruns": int(fl["overruns"]),
             "floor_skipped_periods": int(fl["skipped_periods"]),
             "missed_pdos": int(sum(last_timing.get("missed_frames", {}).values())),  # node-cycles past the deadline
@@ -118,7 +119,6 @@ def run(
             "workdir": str(tmp),
         }
     )
-    window = {k: v - bring_up.get(k, 0) for k, v in status["counters"].items() if isinstance(v, int)}
     out.update(attribution(tracked, window, fl, 1.0 / rate))
     # reported apart: the lifecycle's transitions (activation, the probe's fit, the setpoint's trajectory)
     # run in the loop once each (in the runs of 2026-12-20, every own-work overrun was one of them)

@@ -22,7 +22,7 @@ from youbot_hil.control.controller import ControllerParams, TaskSpaceController
 from youbot_hil.infra.stats import percentiles
 
 TS = 0.005
-ALLOC_STEPS = 5000  #: steps the allocation check runs: a warm-up and three windows
+ALLOC_STEPS = 6500  #: steps the allocation check runs: a warm-up and four windows
 
 
 @dataclass
@@ -107,8 +107,9 @@ def allocation_growth(
     Only allocations made from ``where`` (the control package) count, so the measurement's own
     objects do not; comparing windows cancels the constant set of live scalars a step replaces. CPython's
     float free list keeps a freed float's block (and its allocation site) alive, so one window
-    may show a float more than the last: a leak grows in every window, so the smaller of two
-    consecutive growths is reported.
+    may show a float more than the last, and which one depends on what ran before in the process
+    (seen: one float more in two windows in a row after other tests): a leak grows in every window,
+    so the smallest of three consecutive growths is reported.
     """
     c = _fast(params, J0)
     if len(x.chi) < ALLOC_STEPS:
@@ -124,7 +125,7 @@ def allocation_growth(
     tracemalloc.start()
     try:
         steps(0, 500)
-        windows = [steps(500 + i * 1500, 2000 + i * 1500) for i in range(3)]
+        windows = [steps(500 + i * 1500, 2000 + i * 1500) for i in range(4)]
     finally:
         tracemalloc.stop()
     growth = [sum(s.size_diff for s in b.compare_to(a, "filename")) for a, b in itertools.pairwise(windows)]
