@@ -34,11 +34,12 @@ class EmulatorConfig(Section):
     drive_eds: DriveEds = data_file("youbot_drive.eds")
     pose_eds: PoseEds = data_file("youbot_pose_sensor.eds")
     physics_hz: float = Field(
-        1000.0,
+        200.0,
         ge=10.0,
         le=20_000.0,
-        description="physics step rate, independent of SYNC: how often the drives look at their joints "
-        "(limit, end of a ramp-down, stuck encoder); the plant itself is exact over any step",
+        description="longest physics step: the drives look at their joints (limit, end of a ramp-down, stuck "
+        "encoder) at least this often and at every SYNC; the plant itself is exact over any step with held "
+        "targets, and targets change only at a SYNC (1 kHz cost the emulator 14 % more CPU at 200 Hz)",
     )
     space_replies: bool = Field(False, description="release replies one frame time apart, as a real bus would")
     handshake_quiet_s: float = Field(0.1, ge=0.0, le=5.0, description="socketcand hub: quiet time after rawmode")

@@ -1,6 +1,7 @@
 """The simulated youBot on a CAN bus: nine drives and a pose sensor around one plant.
 
-One loop, one thread: it advances the physics at its own rate (default 1 kHz), lets every
+One loop, one thread: it advances the physics to every SYNC, exactly (and in steps of at most
+1 / ``physics_hz`` in between, default 200 Hz, so that the drives look at their joints), lets every
 node keep its time (heartbeats, consumer timeouts), applies fault injections, receives
 frames from the bus and routes them to the nodes (NMT, SYNC, RPDO, SDO, heartbeats), and
 releases the nodes' replies. Replies to one SYNC leave in COB-ID order, as arbitration
@@ -205,7 +206,7 @@ class Emulator:
         while msg is not None:
             now = self.clock()
             # the frames of one burst (a cycle's RPDOs come in one read) share one catch-up: physics steps
-            # are 1 ms apart anyway, and a node timer is kept to within BURST_S
+            # are 5 ms apart by default, and a node timer is kept to within BURST_S
             if now - self.now >= BURST_S:
                 self._advance(now)
             self._on_frame(msg, now)
