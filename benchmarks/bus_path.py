@@ -26,13 +26,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from youbot_hil.bench.scale import BASELINE_QUERY, BASELINE_SIM
 from youbot_hil.evaluation.topology import Topology, free_port, start_tracking
 from youbot_hil.infra import procfs
 from youbot_hil.tools.client import ToolClient
 
 PROCS = ("daemon", "sim", "record")
-#: the emulator as it was before issue 15's changes: truth every SYNC, every frame through the hub's thread
-OLD_SIM: dict[str, Any] = {"truth_decimation": 1, "hub_flush": "io_thread"}
+#: the emulator as it was before issue 15's changes (bench scale's --baseline): truth every SYNC, every frame
+#: through the hub's thread, physics stepped at 1 kHz
+OLD_SIM: dict[str, Any] = BASELINE_SIM
 
 
 @dataclass(frozen=True)
@@ -47,19 +49,25 @@ class Variant:
 
 
 VARIANTS = (
-    Variant("baseline", "before: python-can's socketcand client, the old emulator", "?client=python-can", OLD_SIM),
+    Variant("baseline", "before: python-can's socketcand client, the old emulator", BASELINE_QUERY, OLD_SIM),
     Variant(
         "control",
         "baseline + the daemon's timing telemetry every cycle (known extra work)",
-        "?client=python-can",
+        BASELINE_QUERY,
         OLD_SIM,
         {"telemetry": {"timing_decimation": 1}},
     ),
-    Variant("pycan_nagle", "baseline with TCP_NODELAY off", "?client=python-can&nodelay=0", OLD_SIM),
+    Variant("pycan_nagle", "baseline with TCP_NODELAY off", BASELINE_QUERY + "&nodelay=0", OLD_SIM),
     Variant("youbot_hub", "baseline with the youbot_hub interface (batched RPDOs)", "", OLD_SIM),
     Variant("youbot_hub_nagle", "youbot_hub with TCP_NODELAY off", "?nodelay=0", OLD_SIM),
     Variant("sender_flush", "youbot_hub + the hub written by the sender", "", {**OLD_SIM, "hub_flush": "sender"}),
-    Variant("after", "everything new: youbot_hub, sender flush, truth decimated (the defaults)", ""),
+    Variant(
+        "physics_5ms",
+        "sender_flush + physics steps of 5 ms (physics_hz 200)",
+        "",
+        {**OLD_SIM, "hub_flush": "sender", "physics_hz": 200.0},
+    ),
+    Variant("after", "everything new: youbot_hub, sender flush, 5 ms physics, truth decimated (the defaults)", ""),
 )
 
 
