@@ -28,6 +28,10 @@ from youbot_hil.record.sink import McapSink
 log = structlog.get_logger("youbot_hil.record")
 
 POLL_S: Final = 0.01  #: longest wait for a CAN frame before the Zenoh ring is drained again
+#: while frames keep coming, one turn every PACE_S takes all that arrived since the last: the recorder keeps no
+#: deadline, and waking at every burst of the bus (5-6 a cycle at 200 Hz) cost more than the frames themselves;
+#: the kernel holds the 10 ms meanwhile (about 60 frames, 3 KB at 200 Hz: a SocketCAN queue holds hundreds)
+PACE_S: Final = 0.01
 ITEM_OVERHEAD: Final = 256  #: what a held sample costs besides its payload (key, encoding, Python objects)
 FRAMES_PER_TURN: Final = 2000  #: CAN frames read in a row before the Zenoh samples get their turn
 SAMPLES_PER_TURN: Final = 5000  #: Zenoh samples written in a row before the CAN frames get their turn
@@ -129,10 +133,12 @@ class RecorderLoop:
         drain_until: float | None = None
         last_got = time.monotonic()
         while True:
+            turn = time.monotonic()
             if stop.requested and drain_until is None:
-                drain_until = time.monotonic() + STOP_DRAIN_S
-            got = self._frames(0.0 if busy or drain_until else POLL_S) + self._samples()
-            busy = got > 0
+                drain_until = turn + STOP_DRAIN_S
+            frames = self._frames(0.0 if busy or drain_until else POLL_S)
+            samples = self._samples()
+            busy = frames + samples > 0
             self._answer_status()
             if time.monotonic_ns() >= next_flush:
                 index = self._sink.index
@@ -143,6 +149,9 @@ class RecorderLoop:
             now = time.monotonic()
             if busy:
                 last_got = now
+                # paced while the bus talks (PACE_S); at once again when a turn could not take everything
+                if drain_until is None and frames < FRAMES_PER_TURN and samples < SAMPLES_PER_TURN:
+                    time.sleep(max(0.0, turn + PACE_S - now))
             elif drain_until is not None:
                 time.sleep(0.005)  # the last samples are delivered by Zenoh's thread
             if drain_until is not None and (now - last_got > STOP_QUIET_S or now > drain_until):
