@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import base64
 import json
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -318,5 +319,63 @@ def test_the_loop_survives_a_lost_bus_and_stops_under_traffic(tmp_path: Path, br
             assert f"{keys.event}" in got and CAN_TOPIC not in got  # its own fault event is recorded
         else:
             assert got.count(CAN_TOPIC) >= 1
+    finally:
+        session.close()
+
+
+class _BurstyBus(can.BusABC):
+    """A bus whose frames come in bursts of ``per_burst`` every millisecond, until ``stop`` is requested;
+    it counts the loop's turns (a read that found the bus dry) while the bursts come."""
+
+    def __init__(self, stop: StopRequest, per_burst: int = 5, period_s: float = 0.001) -> None:
+        self.stop, self.per_burst, self.period_s = stop, per_burst, period_s
+        self.t0 = time.monotonic()
+        self.sent = self.turns = 0
+        super().__init__(channel="bursty")
+
+    def _due(self) -> int:
+        if self.stop.requested:
+            return self.sent  # no more bursts
+        return (int((time.monotonic() - self.t0) / self.period_s) + 1) * self.per_burst
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.sent >= self._due() and timeout:
+            time.sleep(min(timeout, self.period_s))
+        if self.sent >= self._due():
+            if not self.stop.requested:
+                self.turns += 1
+            return None, False
+        self.sent += 1
+        return can.Message(arbitration_id=0x181, data=b"\x01", timestamp=time.time()), False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise NotImplementedError
+
+
+@pytest.mark.timeout(60)
+def test_the_loop_takes_a_turn_per_pace_while_the_bus_talks_and_loses_nothing(tmp_path: Path) -> None:
+    """Bursts every millisecond for 0.5 s: the loop reads them in turns of PACE_S (about 50), not one
+    turn per burst (500), and every frame is in the file."""
+    keys = Keys("pace")
+    session = zenoh.open(build_config(ZenohConfig(mode="peer", listen=[], connect=[])))
+    try:
+        inbox = Inbox(1 << 20)
+        status = session.declare_queryable(status_key(keys), zenoh.handlers.RingChannel(4))
+        publisher = event_publisher(session, keys.event)
+        sink = McapSink(tmp_path / "p.mcap", {})
+        opts = RecordOptions(robot="pace", connect=[], can="bursty", output=tmp_path / "p.mcap", chunk_s=0.05)
+        stop = StopRequest()
+        bus = _BurstyBus(stop)
+        events = EventLog(publisher.put, "recorder")
+        loop = RecorderLoop(Recorder(sink, keys, "bursty"), sink, inbox, status, bus, events, opts)
+        timer = threading.Timer(0.5, lambda: setattr(stop, "requested", True))
+        timer.start()
+        loop.run(stop)
+        timer.join()
+        sink.close(loop.rec.stats())
+        bursts = bus.sent // bus.per_burst
+        assert bursts >= 100  # the bus did talk
+        assert bus.turns <= bursts / 4  # paced: one turn per PACE_S, not per burst
+        assert [m.topic for m in Recording(tmp_path / "p.mcap").messages()].count(CAN_TOPIC) == bus.sent
     finally:
         session.close()
