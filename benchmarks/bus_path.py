@@ -32,9 +32,6 @@ from youbot_hil.infra import procfs
 from youbot_hil.tools.client import ToolClient
 
 PROCS = ("daemon", "sim", "record")
-#: the emulator as it was before issue 15's changes (bench scale's --baseline): truth every SYNC, every frame
-#: through the hub's thread, physics stepped at 1 kHz
-OLD_SIM: dict[str, Any] = BASELINE_SIM
 
 
 @dataclass(frozen=True)
@@ -49,23 +46,23 @@ class Variant:
 
 
 VARIANTS = (
-    Variant("baseline", "before: python-can's socketcand client, the old emulator", BASELINE_QUERY, OLD_SIM),
+    Variant("baseline", "before: python-can's socketcand client, the old emulator", BASELINE_QUERY, BASELINE_SIM),
     Variant(
         "control",
         "baseline + the daemon's timing telemetry every cycle (known extra work)",
         BASELINE_QUERY,
-        OLD_SIM,
+        BASELINE_SIM,
         {"telemetry": {"timing_decimation": 1}},
     ),
-    Variant("pycan_nagle", "baseline with TCP_NODELAY off", BASELINE_QUERY + "&nodelay=0", OLD_SIM),
-    Variant("youbot_hub", "baseline with the youbot_hub interface (batched RPDOs)", "", OLD_SIM),
-    Variant("youbot_hub_nagle", "youbot_hub with TCP_NODELAY off", "?nodelay=0", OLD_SIM),
-    Variant("sender_flush", "youbot_hub + the hub written by the sender", "", {**OLD_SIM, "hub_flush": "sender"}),
+    Variant("pycan_nagle", "baseline with TCP_NODELAY off", BASELINE_QUERY + "&nodelay=0", BASELINE_SIM),
+    Variant("youbot_hub", "baseline with the youbot_hub interface (batched RPDOs)", "", BASELINE_SIM),
+    Variant("youbot_hub_nagle", "youbot_hub with TCP_NODELAY off", "?nodelay=0", BASELINE_SIM),
+    Variant("sender_flush", "youbot_hub + the hub written by the sender", "", {**BASELINE_SIM, "hub_flush": "sender"}),
     Variant(
         "physics_5ms",
         "sender_flush + physics steps of 5 ms (physics_hz 200)",
         "",
-        {**OLD_SIM, "hub_flush": "sender", "physics_hz": 200.0},
+        {**BASELINE_SIM, "hub_flush": "sender", "physics_hz": 200.0},
     ),
     Variant("after", "everything new: youbot_hub, sender flush, 5 ms physics, truth decimated (the defaults)", ""),
 )

@@ -122,9 +122,14 @@ def run(
     out.update(attribution(tracked, window, fl, 1.0 / rate))
     # reported apart: the lifecycle's transitions (activation, the probe's fit, the setpoint's trajectory)
     # run in the loop once each (in the runs of 2026-12-20, every own-work overrun was one of them)
-    out["bring_up_overruns_by_cause"] = {c: n for c in CAUSES if (n := bring_up.get(f"overruns_{c}", 0))}
+    out["bring_up_overruns_by_cause"] = {c: n for c, n in _by_cause(bring_up, "overruns").items() if n}
     out["pass"] = bool(out["jitter_ratio_p50"] <= 1.5 and out["jitter_ratio_p99"] <= 1.5 and out["lost_pdos"] == 0)
     return out
+
+
+def _by_cause(counters: dict[str, int], kind: str) -> dict[str, int]:
+    """``overruns`` or ``skipped`` by cause, from the status counters (``overruns_gc``, ...)."""
+    return {c: int(counters.get(f"{kind}_{c}", 0)) for c in CAUSES}
 
 
 def attribution(
@@ -132,8 +137,7 @@ def attribution(
 ) -> dict[str, Any]:
     """Overruns and skipped periods by the daemon's cause, and its late cycles put down to the platform
     checked against the floor: a platform stall delays the floor, which only sleeps, in the same window."""
-    by_cause = {c: counters.get(f"overruns_{c}", 0) for c in CAUSES}
-    skipped = {c: counters.get(f"skipped_{c}", 0) for c in CAUSES}
+    by_cause, skipped = _by_cause(counters, "overruns"), _by_cause(counters, "skipped")
     stalls = np.asarray(floor.get("stalls_at", []))
     confirmed = unconfirmed = 0
     for s in states:
