@@ -48,6 +48,11 @@ class EmulatorConfig(Section):
         description="socketcand hub: the emulator's frames written to the clients by the emulator's thread "
         "(one write per burst) or handed to the hub's I/O thread (a wake-up per burst; the old way)",
     )
+    hub_io: Literal["emulator", "thread"] = Field(
+        "emulator",
+        description="socketcand hub: its sockets served by the emulator's own loop, while it waits for frames "
+        "(one thread), or by an I/O thread of the hub's (a thread wake-up and a GIL hand-over per burst; the old way)",
+    )
     encoder_fault_delay_s: float = Field(0.05, gt=0.0, description="a stuck encoder under motion faults after this")
     truth_decimation: int = Field(
         5,

@@ -24,7 +24,7 @@ log = structlog.get_logger("firmware_sim.serve")
 
 def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
     """Serve cfg.can.bus until SIGTERM/SIGINT; exit code."""
-    from firmware_sim.bus.attach import serve_bus
+    from firmware_sim.bus.attach import serve_emulator_bus
 
     session = None
     if with_zenoh:  # before SCHED_FIFO: Zenoh's threads stay normal, so what a sender floods them
@@ -38,7 +38,7 @@ def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
         for w in warnings:
             log.warning("realtime", detail=w)
     try:
-        bus, close_bus, hub = serve_bus(cfg.can.bus, cfg.handshake_quiet_s, cfg.hub_flush == "sender")
+        bus, close_bus, hub = serve_emulator_bus(cfg)
     except (can.CanError, OSError, ValueError) as err:
         if session is not None:
             session.close()

@@ -118,6 +118,30 @@ class FrameLog(can.Listener):
 # ---------------------------------------------------------------------- the emulator in a thread
 
 
+def open_while_serving(served: can.BusABC, *opens: Callable[[], can.BusABC]) -> list[can.BusABC]:
+    """Open TCP clients of a hub that has no I/O thread (``firmware-sim``'s default): its participant's
+    ``recv`` is what serves their handshakes, so it receives here while they connect in threads. No
+    frame is on the bus yet, so the participant receives none."""
+    out: list[can.BusABC | BaseException | None] = [None] * len(opens)
+
+    def run(i: int, fn: Callable[[], can.BusABC]) -> None:
+        try:
+            out[i] = fn()
+        except BaseException as err:
+            out[i] = err
+
+    threads = [threading.Thread(target=run, args=(i, fn), daemon=True) for i, fn in enumerate(opens)]
+    for t in threads:
+        t.start()
+    while any(t.is_alive() for t in threads):
+        msg = served.recv(timeout=0.01)
+        assert msg is None, f"a frame on the bus before anyone sent one: {msg}"
+    for r in out:
+        if isinstance(r, BaseException):
+            raise r
+    return [cast(can.BusABC, r) for r in out]
+
+
 class EmulatorThread:
     """The emulator's loop (as ``firmware-sim`` runs it) in a thread, with calls into that thread."""
 
@@ -312,7 +336,7 @@ def emulator_rig(cfg: EmulatorConfig | None = None, transport: str = "virtual") 
         emu_bus = open_bus(spec)
         close_emu_bus = emu_bus.shutdown
     elif transport.startswith("socketcand"):
-        emu_bus, close_emu_bus, hub = serve_bus("socketcand://127.0.0.1:0")
+        emu_bus, close_emu_bus, hub = serve_bus("socketcand://127.0.0.1:0", io_thread=False)  # as firmware-sim
         assert hub is not None
         spec = f"socketcand://127.0.0.1:{hub.port}{transport.removeprefix('socketcand')}"
     else:
@@ -322,8 +346,8 @@ def emulator_rig(cfg: EmulatorConfig | None = None, transport: str = "virtual") 
     base = cfg or load_emulator_config(None)
     cfg = base.model_copy(update={"can": base.can.model_copy(update={"bus": spec})})
     log = FrameLog()
-    raw = open_bus(spec)
-    network = canopen.Network(open_bus(spec))  # canopen's own master; python-can opens the transport
+    raw, master_bus = open_while_serving(emu_bus, lambda: open_bus(spec), lambda: open_bus(spec))
+    network = canopen.Network(master_bus)  # canopen's own master; python-can opens the transport
     cast(list[Any], network.listeners).insert(0, log)
     network.NOTIFIER_CYCLE = 0.05  # its notifier thread stops within one cycle (default 1 s)
     network.connect()

@@ -23,7 +23,7 @@ import pytest
 from firmware_sim.bus.attach import serve_bus
 from firmware_sim.config import load_emulator_config
 from firmware_sim.emulator import Emulator
-from tests.emulator_fixtures import ALL_NODE_IDS, LIVENESS_S, TPDOS_PER_SYNC, EmulatorThread
+from tests.emulator_fixtures import ALL_NODE_IDS, LIVENESS_S, TPDOS_PER_SYNC, EmulatorThread, open_while_serving
 from youbot_hil.protocol.youbot import DRIVE_NODE_IDS
 
 Key = tuple[int, bool, bytes]
@@ -78,8 +78,8 @@ def drain(bus: can.BusABC, into: list[Key], until: int) -> None:
 
 
 @contextlib.contextmanager
-def emulator_on_hub() -> Iterator[tuple[EmulatorThread, RecordingBus, int, list[Key]]]:
-    hub_bus, close, hub = serve_bus("socketcand://127.0.0.1:0", handshake_quiet_s=0.1)
+def emulator_on_hub(io_thread: bool) -> Iterator[tuple[EmulatorThread, RecordingBus, int, list[Key]]]:
+    hub_bus, close, hub = serve_bus("socketcand://127.0.0.1:0", handshake_quiet_s=0.1, io_thread=io_thread)
     assert hub is not None
     order: list[Key] = []
     hub.add_observer(lambda m: order.append(key(m)))  # runs with the bus locked: the bus order
@@ -94,12 +94,16 @@ def emulator_on_hub() -> Iterator[tuple[EmulatorThread, RecordingBus, int, list[
         close()
 
 
+@pytest.mark.parametrize("io_thread", [False, True], ids=["served-by-emulator", "hub-io-thread"])
 @pytest.mark.parametrize("interface", ["socketcand", "youbot_hub"])
-def test_the_emulator_and_two_clients_see_one_bus_in_one_order(interface: str) -> None:
-    with emulator_on_hub() as (emulator, emu_bus, port, order):
+def test_the_emulator_and_two_clients_see_one_bus_in_one_order(interface: str, io_thread: bool) -> None:
+    with emulator_on_hub(io_thread) as (emulator, emu_bus, port, order):
         tune = {"tcp_tune": True} if interface == "socketcand" else {}  # youbot_hub: TCP_NODELAY by default
-        master = can.Bus(interface=interface, host="127.0.0.1", port=port, channel="can0", **tune)
-        tool = can.Bus(interface=interface, host="127.0.0.1", port=port, channel="can0", **tune)
+
+        def client() -> can.BusABC:
+            return can.Bus(interface=interface, host="127.0.0.1", port=port, channel="can0", **tune)
+
+        master, tool = open_while_serving(emu_bus, client, client)
         got: dict[str, list[Key]] = {"master": [], "tool": []}
         try:
             emulator.start()  # after both clients are on the bus: they see the boot-up messages too

@@ -412,3 +412,79 @@ def test_stop_is_clean(client_interface: str) -> None:
     p.close()
     gc.collect()
     assert set(os.listdir("/proc/self/fd")) <= fds_before
+
+
+class Pump:
+    """The one local participant of a hub without an I/O thread, receiving in a thread as the emulator's loop
+    does: that receive is what serves the hub's sockets."""
+
+    def __init__(self, bus: HubBus) -> None:
+        self.bus = bus
+        self.got: list[Key] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="participant")
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if (msg := self.bus.recv(timeout=0.01)) is not None:
+                self.got.append(key(msg))
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=LIVENESS_S)
+
+
+def test_a_hub_without_an_io_thread_is_served_by_its_participants_receive(client_interface: str) -> None:
+    gc.collect()
+    fds_before = set(os.listdir("/proc/self/fd"))
+    threads_before = set(threading.enumerate())
+    hub = SocketcandHub(port=0, io_thread=False)
+    hub.start()
+    assert set(threading.enumerate()) == threads_before  # no thread of its own
+    order: list[Key] = []
+    hub.add_observer(lambda m: order.append(key(m)))
+    p = Participants(hub, client_interface)
+    local = p.local("emulator")
+    with pytest.raises(RuntimeError, match="one local participant"):
+        hub.attach("second")
+    pump = Pump(local)
+    try:
+        a, b = p.client(), p.client()  # their handshakes complete: the participant's receive serves them
+        for i in range(5):
+            a.send(frame(0x100 + i, bytes([i])))
+            b.send(frame(0x200 + i, bytes([i, i])))
+        local.send_batch([frame(0x300 + i) for i in range(3)])  # from another thread than the one receiving
+        got_a = [key(m) for m in recv_n(a, 8)]
+        got_b = [key(m) for m in recv_n(b, 8)]
+        wait_until(lambda: len(pump.got) == 10, "the participant received both clients' frames")
+    finally:
+        pump.stop()
+    assert len(order) == 13
+    assert got_a == [k for k in order if not 0x100 <= k[0] < 0x200]
+    assert got_b == [k for k in order if not 0x200 <= k[0] < 0x300]
+    assert pump.got == [k for k in order if k[0] < 0x300]
+    hub.stop()  # the participant stopped receiving: stop closes the sockets here
+    with pytest.raises(can.CanOperationError):
+        local.recv(timeout=LIVENESS_S)
+    p.close()
+    gc.collect()
+    assert set(threading.enumerate()) <= threads_before
+    assert set(os.listdir("/proc/self/fd")) <= fds_before
+
+
+def test_without_an_io_thread_a_client_is_served_only_while_the_participant_receives() -> None:
+    with SocketcandHub(port=0, io_thread=False) as hub:
+        p = Participants(hub)
+        local = p.local("emulator")
+        sock = socket.create_connection(("127.0.0.1", hub.port))
+        try:
+            sock.settimeout(0.2)  # nothing can come: no thread runs the hub while nobody receives
+            with pytest.raises(TimeoutError):
+                sock.recv(100)
+            assert local.recv(timeout=0.05) is None  # one receive: accepted, greeted
+            sock.settimeout(LIVENESS_S)
+            read_exactly(sock, b"< hi >")
+        finally:
+            sock.close()
+            p.close()

@@ -7,8 +7,11 @@ participant sends reaches every other participant, in one global order, as on a 
 
 Only the part of the socketcand protocol that python-can's client uses is served: ``< hi >``,
 ``< open CHANNEL >`` (every channel name joins the one bus), ``< rawmode >``, ``< send ... >``,
-``< frame ... >`` and ``< echo >``. One I/O thread multiplexes all sockets with :mod:`selectors`; a
-local participant's frames are written by the sending thread itself (``flush_in_sender``).
+``< frame ... >`` and ``< echo >``. All sockets are multiplexed with :mod:`selectors`, either by
+the hub's own I/O thread or (``io_thread=False``) by its one local participant, inside that
+participant's ``recv``: then the emulator's loop is the hub's loop, one thread and no GIL hand-over
+between two threads at every burst. A local participant's frames are written by the sending thread
+itself (``flush_in_sender``).
 """
 
 from __future__ import annotations
@@ -137,6 +140,12 @@ class SocketcandHub:
     thread itself, right after they are on the bus (non-blocking; what a socket does not take is left
     to the I/O thread). Off, the sender wakes the I/O thread, which writes them: one more thread
     wake-up per burst, and a burst can leave in several writes while the sender is still adding to it.
+
+    ``io_thread``: off, the hub has no thread of its own: its one local participant (``attach`` refuses
+    a second) runs the hub's I/O whenever it waits in ``recv``, so TCP clients are served (accepted,
+    read, their frames forwarded) only while it keeps receiving, as the emulator's loop does. A client
+    that connects before that blocks in its handshake until then. :meth:`stop` then runs in the
+    participant's thread, or after it stopped receiving.
     """
 
     def __init__(
@@ -147,8 +156,10 @@ class SocketcandHub:
         handshake_quiet_s: float = 0.1,
         max_client_backlog_bytes: int = 4_000_000,
         flush_in_sender: bool = True,
+        io_thread: bool = True,
     ) -> None:
         self.host = host
+        self._io_thread = io_thread
         self.port = port
         self._flush_in_sender = flush_in_sender
         self._locals_pending = False  # a frame was delivered to a local participant, not yet woken
@@ -197,9 +208,10 @@ class SocketcandHub:
         selector.register(wake_r, _READ)
         self._listener, self._wake_r, self._wake_w, self._selector = listener, wake_r, wake_w, selector
         self._started = True
-        self._thread = threading.Thread(target=self._run, name=f"socketcand-hub:{self.port}", daemon=True)
-        self._thread.start()
-        _log.info("hub listening", host=self.host, port=self.port)
+        if self._io_thread:
+            self._thread = threading.Thread(target=self._run, name=f"socketcand-hub:{self.port}", daemon=True)
+            self._thread.start()
+        _log.info("hub listening", host=self.host, port=self.port, io_thread=self._io_thread)
 
     def stop(self) -> None:
         """Close every connection and the listener, join the I/O thread, detach local participants."""
@@ -214,6 +226,9 @@ class SocketcandHub:
             with contextlib.suppress(OSError):
                 self._wake_w.send(b"\0")
             thread.join()
+        elif self._started:  # no thread: the participant's thread, which is here, owns the sockets
+            self._stopping = True
+            self._close_all()
         with self._lock:
             local_buses, self._locals = self._locals, ()
         for bus in local_buses:
@@ -242,9 +257,15 @@ class SocketcandHub:
         if self._stopped:
             raise RuntimeError("hub is stopped")
         bus = HubBus(
-            self._send_local, self._detach, f"socketcand hub {self.host}:{self.port} participant {name!r}", name
+            self._send_local,
+            self._detach,
+            f"socketcand hub {self.host}:{self.port} participant {name!r}",
+            name,
+            serve=None if self._io_thread else self._serve,
         )
         with self._lock:
+            if self._locals and not self._io_thread:
+                raise RuntimeError("a hub without an I/O thread has one local participant: it runs the hub's I/O")
             self._locals = (*self._locals, bus)
         return bus
 
@@ -378,45 +399,63 @@ class SocketcandHub:
     # ----------------------------------------------------------------- I/O thread
 
     def _run(self) -> None:
-        assert self._selector is not None and self._listener is not None
-        selector, listener, wake_r = self._selector, self._listener, self._wake_r
+        """The I/O thread: turns until stop()."""
         try:
             while not self._stopping:
-                for key, mask in selector.select(self._select_timeout()):
-                    if key.fileobj is listener:
-                        self._accept(listener, selector)
-                    elif key.fileobj is wake_r:
-                        try:
-                            while wake_r.recv(4096):
-                                pass
-                        except BlockingIOError:
-                            pass
-                        # Cleared after draining: a wake-up that finds it still set has its frames
-                        # queued before the flush below, which sends them.
-                        self._wake_pending = False
-                    else:
-                        client: _Client = key.data
-                        if mask & _WRITE:
-                            client.writable = True
-                        if mask & _READ and client.close_reason is None:
-                            try:
-                                self._read(client)
-                            except Exception as exc:  # a bug must cost one client, never the bus
-                                _log.exception("hub client handler failed", peer=client.peer)
-                                client.close_reason = f"internal error: {exc!r}"
-                if self._locals_pending:  # one wake-up for all the frames of this turn's reads
-                    with self._lock:
-                        self._wake_locals_locked()
-                self._flush(selector)
+                self._turn(self._select_timeout())
         except Exception:
             _log.exception("hub I/O thread failed")
         finally:
-            for client in list(self._clients):
-                self._close(client, selector, "hub stopping")
-            selector.close()
-            listener.close()
-            if wake_r is not None:
-                wake_r.close()
+            self._close_all()
+
+    def _serve(self, timeout: float | None) -> None:
+        """One turn of the hub's I/O in the local participant's thread (no I/O thread): up to timeout."""
+        if self._stopping:
+            raise can.CanOperationError("the socketcand hub is stopped")
+        held = self._select_timeout()
+        self._turn(held if timeout is None else timeout if held is None else min(timeout, held))
+
+    def _turn(self, timeout: float | None) -> None:
+        """Wait up to timeout for the sockets, handle what is ready, wake local readers, write."""
+        selector, listener, wake_r = self._selector, self._listener, self._wake_r
+        assert selector is not None and listener is not None and wake_r is not None
+        for key, mask in selector.select(timeout):
+            if key.fileobj is listener:
+                self._accept(listener, selector)
+            elif key.fileobj is wake_r:
+                try:
+                    while wake_r.recv(4096):
+                        pass
+                except BlockingIOError:
+                    pass
+                # Cleared after draining: a wake-up that finds it still set has its frames
+                # queued before the flush below, which sends them.
+                self._wake_pending = False
+            else:
+                client: _Client = key.data
+                if mask & _WRITE:
+                    client.writable = True
+                if mask & _READ and client.close_reason is None:
+                    try:
+                        self._read(client)
+                    except Exception as exc:  # a bug must cost one client, never the bus
+                        _log.exception("hub client handler failed", peer=client.peer)
+                        client.close_reason = f"internal error: {exc!r}"
+        if self._locals_pending:  # one wake-up for all the frames of this turn's reads
+            with self._lock:
+                self._wake_locals_locked()
+        self._flush(selector)
+
+    def _close_all(self) -> None:
+        """Close every connection, the selector, the listener and the wake-up socket."""
+        selector, listener, wake_r = self._selector, self._listener, self._wake_r
+        assert selector is not None and listener is not None
+        for client in list(self._clients):
+            self._close(client, selector, "hub stopping")
+        selector.close()
+        listener.close()
+        if wake_r is not None:
+            wake_r.close()
 
     def _select_timeout(self) -> float | None:
         held = [c.quiet_until for c in self._clients if c.quiet_until]

@@ -7,6 +7,7 @@ reach every client, in one global order, without a socket of their own.
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 
@@ -14,6 +15,7 @@ import can
 
 Send = Callable[["HubBus", Sequence[can.Message]], None]
 Detach = Callable[["HubBus"], None]
+Serve = Callable[[float | None], None]
 
 
 class HubBus(can.BusABC):
@@ -22,11 +24,15 @@ class HubBus(can.BusABC):
     Thread-safe. It receives every frame that the other participants send, never its own.
     Received messages are shared with the other local participants and observers: treat them as read-only.
     Its receive queue is unbounded: a participant must keep reading.
+
+    ``serve``: the hub has no I/O thread; a receive that finds the queue empty runs the hub's I/O
+    (``serve(timeout)``, one turn) until a frame is queued or the timeout has passed.
     """
 
-    def __init__(self, send: Send, detach: Detach, channel_info: str, name: str) -> None:
+    def __init__(self, send: Send, detach: Detach, channel_info: str, name: str, serve: Serve | None = None) -> None:
         self._send = send
         self._detach = detach
+        self._serve = serve
         # a deque and a condition, not queue.Queue: the hub appends a whole read's frames and wakes a
         # waiting reader once (wake), and a reader with frames queued takes them without a lock
         self._queue: deque[can.Message | None] = deque()
@@ -62,7 +68,12 @@ class HubBus(can.BusABC):
         if self._is_shutdown:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
         q = self._queue
-        if not q and (timeout is None or timeout > 0.0):
+        if not q and self._serve is not None:
+            deadline = None if timeout is None else time.monotonic() + timeout
+            self._serve(timeout)
+            while not q and (deadline is None or (timeout := deadline - time.monotonic()) > 0.0):
+                self._serve(timeout)
+        elif not q and (timeout is None or timeout > 0.0):
             with self._cv:
                 # set before the check: a deliverer that appends after it sees _waiting and notifies
                 self._waiting = True

@@ -119,14 +119,14 @@ def _child_emulator(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(prog="firmware-sim bench (emulator)")
     p.add_argument("--can", required=True)
     a = p.parse_args(argv)
-    from firmware_sim.bus.attach import serve_bus
+    from firmware_sim.bus.attach import serve_emulator_bus
     from firmware_sim.config import load_emulator_config
     from firmware_sim.emulator import Emulator
     from youbot_hil.infra import logs
 
     cfg = load_emulator_config(None, bus=a.can)
     logs.configure("warning", "console")
-    bus, close, hub = serve_bus(cfg.can.bus, cfg.handshake_quiet_s)
+    bus, close, hub = serve_emulator_bus(cfg)
     emu = Emulator(cfg, bus)
     stop = threading.Event()
     marks_wanted = 0
