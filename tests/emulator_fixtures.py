@@ -2,8 +2,8 @@
 
 The emulator runs its one loop in a thread of its own, on one of the transports ``firmware-sim``
 serves: a python-can ``virtual`` bus (in-process, a fresh channel per rig), the socketcand hub on a
-free loopback port (the master and the raw sender are its TCP clients), or SocketCAN ``vcan0`` (the
-vcan tier). The master is written with the ``canopen`` library only (never the project's driver):
+free loopback port, served by the emulator's loop as in ``firmware-sim`` (the master and the raw
+sender are its TCP clients), or SocketCAN ``vcan0`` (the vcan tier). The master is written with the ``canopen`` library only (never the project's driver):
 a ``canopen.Network`` on the same bus, with ``RemoteNode``/``BaseNode402`` objects made from the
 EDS files. The rig's log records every frame the master's bus receives with its bus timestamp
 (python-can's virtual bus stamps a frame with ``time.time()`` when it is sent, the hub when it

@@ -256,6 +256,8 @@ class SocketcandHub:
         """A new in-process participant; ``shutdown()`` it to detach."""
         if self._stopped:
             raise RuntimeError("hub is stopped")
+        if self._locals and not self._io_thread:
+            raise RuntimeError("a hub without an I/O thread has one local participant: it runs the hub's I/O")
         bus = HubBus(
             self._send_local,
             self._detach,
@@ -264,8 +266,6 @@ class SocketcandHub:
             serve=None if self._io_thread else self._serve,
         )
         with self._lock:
-            if self._locals and not self._io_thread:
-                raise RuntimeError("a hub without an I/O thread has one local participant: it runs the hub's I/O")
             self._locals = (*self._locals, bus)
         return bus
 
