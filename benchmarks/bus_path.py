@@ -64,7 +64,9 @@ VARIANTS = (
         "",
         {**BASELINE_SIM, "hub_flush": "sender", "physics_hz": 200.0},
     ),
-    Variant("hub_thread", "everything new but the hub's sockets served by its own I/O thread", "", {"hub_io": "thread"}),
+    Variant(
+        "hub_thread", "everything new but the hub's sockets served by its own I/O thread", "", {"hub_io": "thread"}
+    ),
     Variant(
         "after",
         "everything new: youbot_hub, sender flush, 5 ms physics, truth decimated, the hub served by the emulator's "

@@ -3,15 +3,16 @@
 The emulator runs its one loop in a thread of its own, on one of the transports ``firmware-sim``
 serves: a python-can ``virtual`` bus (in-process, a fresh channel per rig), the socketcand hub on a
 free loopback port, served by the emulator's loop as in ``firmware-sim`` (the master and the raw
-sender are its TCP clients), or SocketCAN ``vcan0`` (the vcan tier). The master is written with the ``canopen`` library only (never the project's driver):
-a ``canopen.Network`` on the same bus, with ``RemoteNode``/``BaseNode402`` objects made from the
-EDS files. The rig's log records every frame the master's bus receives with its bus timestamp
-(python-can's virtual bus stamps a frame with ``time.time()`` when it is sent, the hub when it
-forwards it, the kernel when vcan0 delivers it), which is how the tests observe the bus rather than
-the emulator's insides. The log is the first listener of the master's notifier, so a frame that
-canopen has acted on (an SDO reply, say) is already in the log: a mark taken after a canopen call
-never lands before that call's frames. A second test participant sends raw frames (malformed ones,
-the master's heartbeat); the master's bus receives those too, so they are in the log.
+sender are its TCP clients), or SocketCAN ``vcan0`` (the vcan tier). The master is written with the
+``canopen`` library only (never the project's driver): a ``canopen.Network`` on the same bus, with
+``RemoteNode``/``BaseNode402`` objects made from the EDS files. The rig's log records every frame
+the master's bus receives with its bus timestamp (python-can's virtual bus stamps a frame with
+``time.time()`` when it is sent, the hub when it forwards it, the kernel when vcan0 delivers it),
+which is how the tests observe the bus rather than the emulator's insides. The log is the first
+listener of the master's notifier, so a frame that canopen has acted on (an SDO reply, say) is
+already in the log: a mark taken after a canopen call never lands before that call's frames. A
+second test participant sends raw frames (malformed ones, the master's heartbeat); the master's bus
+receives those too, so they are in the log.
 
 Waits are liveness guards (a condition must become true within ``LIVENESS_S``), never timing
 assertions; the few protocol timings the tests check (heartbeat period, consumer timeout) carry their

@@ -48,7 +48,12 @@ GOAL_RATIO = 1.5  #: per robot, p50 and p99 jitter against the floor's
 #: truth every SYNC, the hub's sockets served and its frames written by the hub's I/O thread and its
 #: physics stepped at 1 kHz), to compare in the same session; benchmarks/bus_path.py starts from the same
 BASELINE_QUERY = "?client=python-can"
-BASELINE_SIM: dict[str, Any] = {"truth_decimation": 1, "hub_io": "thread", "hub_flush": "io_thread", "physics_hz": 1000.0}
+BASELINE_SIM: dict[str, Any] = {
+    "truth_decimation": 1,
+    "hub_io": "thread",
+    "hub_flush": "io_thread",
+    "physics_hz": 1000.0,
+}
 
 
 def _inactive(c: ToolClient) -> bool:
