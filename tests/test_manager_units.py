@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import socket
 from pathlib import Path
 
@@ -240,3 +241,22 @@ def test_percentile_summaries_are_named_alike_everywhere() -> None:
     assert percentiles([3.0], "", "_ms", (99,), with_max=False) == {"p99_ms": 3.0}
     empty = percentiles([], "rtt", with_max=True, empty=0.0)
     assert empty == {"rtt_p50": 0.0, "rtt_p99": 0.0, "rtt_max": 0.0}
+
+
+def test_percentiles_are_numpys_linear_percentiles_bit_for_bit() -> None:
+    """The hand-written percentiles (one partition, numpy's interpolation) against np.percentile itself:
+    sizes from 1, duplicates, q at 0 and 100 and anywhere between, NaN passed through as numpy does."""
+    from youbot_hil.infra.stats import percentiles
+
+    rng = np.random.default_rng(7)
+    for trial in range(400):
+        a = rng.normal(size=int(rng.integers(1, 2500))) * 10.0 ** int(rng.integers(-3, 6))
+        if trial % 3 == 0:
+            a = np.round(a)  # ties
+        qs = (0.0, 50.0, 99.0, 99.9, 100.0, float(rng.uniform(0.0, 100.0)))
+        got = percentiles(a, "x", qs=qs, with_max=False)
+        assert list(got.values()) == [float(v) for v in np.percentile(a, qs)], (a.size, qs)
+    with_nan = percentiles([1.0, float("nan"), 3.0], "x", qs=(50,), with_max=False)
+    assert math.isnan(with_nan["x_p50"])
+    with pytest.raises(ValueError, match="range"):
+        percentiles([1.0, 2.0], "x", qs=(101,))
