@@ -75,8 +75,8 @@ def _loop_matrix(quick: bool) -> dict[str, Any]:
             for rec in (True, False):
                 runs.append(loop_timing.run(rate=rate, seconds=60.0, fifo=fifo, recorder=rec))
     highest = None
-    for rate in (250.0, 300.0, 333.0):
-        r = loop_timing.run(rate=rate, seconds=30.0, recorder=True)
+    for rate in (250.0, 300.0, 333.0):  # the software's ceiling: the hub has no bit timing, so past the bus's
+        r = loop_timing.run(rate=rate, seconds=30.0, recorder=True, ignore_bus_budget=True)
         runs.append(r)
         if r["jitter_ratio_p50"] <= 1.5 and r["jitter_ratio_p99"] <= 1.5 and r["lost_pdos"] == 0:
             highest = rate

@@ -31,10 +31,13 @@ def run(
     recorder: bool = True,
     bus: str | None = None,
     workdir: Path | None = None,
+    ignore_bus_budget: bool = False,
 ) -> dict[str, Any]:
-    """One run; the JSON fields of the report."""
+    """One run; the JSON fields of the report. ``ignore_bus_budget``: let the daemon run above what a
+    1 Mbit/s bus carries (only on a bus without bit timing, as the socketcand hub is)."""
     tmp = Path(workdir or tempfile.mkdtemp(prefix="bench-loop-"))
-    daemon_cfg = {
+    daemon_cfg: dict[str, Any] = {
+        "can": {"ignore_bus_budget": ignore_bus_budget},
         "loop": {"rate_hz": rate, "sched_fifo": fifo, "mlockall": fifo},
         "telemetry": {"timing_decimation": max(1, int(rate))},
         "logging": {"level": "warning", "format": "json"},
