@@ -33,7 +33,7 @@ def serve(cfg: EmulatorConfig, with_zenoh: bool = True) -> int:
         except SessionError as err:
             print(f"firmware-sim: {err}", file=sys.stderr)
             return 1
-    if cfg.sched_fifo:  # before the bus: the hub's I/O thread inherits it
+    if cfg.sched_fifo:  # before the bus: a hub I/O thread (hub_io = "thread") inherits it
         _, warnings = realtime.apply(True, cfg.rt_priority, False, None)
         for w in warnings:
             log.warning("realtime", detail=w)

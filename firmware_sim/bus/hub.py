@@ -396,7 +396,7 @@ class SocketcandHub:
         with contextlib.suppress(OSError):  # full (a wake-up is pending anyway) or closed by stop()
             self._wake_w.send(b"\0")
 
-    # ----------------------------------------------------------------- I/O thread
+    # ----------------------------------------------------------------- I/O turns (thread or participant)
 
     def _run(self) -> None:
         """The I/O thread: turns until stop()."""
@@ -412,8 +412,10 @@ class SocketcandHub:
         """One turn of the hub's I/O in the local participant's thread (no I/O thread): up to timeout."""
         if self._stopping:
             raise can.CanOperationError("the socketcand hub is stopped")
-        held = self._select_timeout()
-        self._turn(held if timeout is None else timeout if held is None else min(timeout, held))
+        held = self._select_timeout()  # a client's handshake hold ends before the caller's timeout
+        if held is not None and (timeout is None or held < timeout):
+            timeout = held
+        self._turn(timeout)
 
     def _turn(self, timeout: float | None) -> None:
         """Wait up to timeout for the sockets, handle what is ready, wake local readers, write."""
