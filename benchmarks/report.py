@@ -300,10 +300,12 @@ def _evaluation(out: list[str], results: Path) -> None:
     r = _section(out, results, "evaluation", "Evaluation: the estimators told apart (`firmware-sim evaluate`)")
     if not r:
         return
+    timing = f" in {r['wall_s']:.0f} s on both cores" if "wall_s" in r else ""
     out.append(
         f"{r['seeds']} seeds per row{' (quick: 1.5 laps in 30 s, steady = the last 10 s)' if r.get('quick') else ''}, "
-        f"{r['runs']} runs in {r['wall_s']:.0f} s on both cores"
+        f"{r['runs']} runs{timing}"
         + (f" ({r['cpu_s']:.0f} s of CPU in the runs)" if "cpu_s" in r else "")
+        + (f"; {r['note']}" if "note" in r else "")
         + ". RMS and max of the *true* error (the world's chi), "
         "means over seeds. Columns: [control.md](control.md#evaluation).\n"
     )

@@ -9,6 +9,7 @@ from firmware_sim.evaluation import offline as sim_offline
 from firmware_sim.evaluation.sim_hardware import SimulatedYoubot
 from firmware_sim.world.kinematics import YoubotKinematics
 from firmware_sim.world.plant import Plant
+from tests.pose_noise import pose_noise
 from youbot_hil.control.consistency import FAILING, ConsistencyMonitor, ConsistencyParams, chi2_mean_bounds
 from youbot_hil.control.controller import ControllerParams
 from youbot_hil.control.stkf import STKF, STKFParams
@@ -36,9 +37,10 @@ def _watch(f: STKF, J_world: np.ndarray, steps: int, rng: np.random.Generator, *
            shown: np.ndarray | None = None) -> ConsistencyMonitor:  # fmt: skip
     """Feed the estimator and the monitor as the controller does: the prediction before the update."""
     m = ConsistencyMonitor(ConsistencyParams(window=200))
+    noise = pose_noise(rng, SIGMA_Y)
     for _ in range(steps):
         w = rng.normal(size=8) * 0.2
-        y = J_world @ w + rng.normal(size=3) * SIGMA_Y
+        y = J_world @ w + noise()
         J_used = shown if shown is not None else f.J
         predicted = J_used @ w
         J_before = f.J.copy()
@@ -74,7 +76,10 @@ def test_fires_on_a_wrong_jacobian() -> None:
 
 
 def test_fires_on_a_dead_estimator() -> None:
-    """The robot changes, the estimate does not follow: lambda keeps inflating P (fading)."""
+    """The robot changes, the estimate does not follow: the innovations stay beyond what P explains.
+
+    D10's lambda inflates P while they are biased; either lambda > 1 on most samples (fading) or,
+    between its bursts, the NIS over its bound (nis_high, as measured) fails every window."""
     rng = np.random.default_rng(3)
     J = rng.normal(size=(3, 8))
     f = _filter()
@@ -83,7 +88,7 @@ def test_fires_on_a_dead_estimator() -> None:
     dead_f = _filter()
     _watch(dead_f, J, 3000, np.random.default_rng(3))
     dead = _watch(dead_f, 1.3 * J, 1200, rng, dead=True)
-    assert dead.verdict == "fading" and dead.sustained
+    assert dead.verdict in ("fading", "nis_high") and dead.sustained
     assert not live.sustained  # the live filter followed the same change
 
 
@@ -143,9 +148,9 @@ def test_wrong_estimate_in_the_loop_reprobes_and_holds() -> None:
             est.J[...] = -est.J
             live = est.update
 
-            def dead(omega: np.ndarray, y: np.ndarray) -> None:
+            def dead(omega: np.ndarray, y: np.ndarray, follows: bool = True) -> None:
                 J = est.J.copy()
-                live(omega, y)
+                live(omega, y, follows)
                 est.J[...] = J
 
             est.update = dead  # type: ignore[method-assign]

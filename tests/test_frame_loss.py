@@ -54,11 +54,13 @@ class _Run:
         self.applied = np.zeros(8)  # the command the drives applied over the last period
         self.k = 0
         self.fed: list[tuple[int, np.ndarray]] = []  # (cycle, omega) of every estimator update
+        self.follows: list[bool] = []  # and whether it followed the update before (STKF D1, D10)
         update = self.ctrl.estimator.update
 
-        def spy(omega: np.ndarray, y: np.ndarray) -> None:
+        def spy(omega: np.ndarray, y: np.ndarray, follows: bool = True) -> None:
             self.fed.append((self.k, omega.copy()))
-            update(omega, y)
+            self.follows.append(follows)
+            update(omega, y, follows)
 
         self.ctrl.estimator.update = spy  # type: ignore[method-assign]
         self.step(complete=True, measured=self.applied)  # IDLE -> TRACKING, no estimate: no probe
@@ -101,6 +103,8 @@ def test_a_lost_drive_frame_never_feeds_the_estimator_a_double_step() -> None:
     skipped = {lost_at, lost_at + 1}
     assert {k for k, _ in run.fed[before:]}.isdisjoint(skipped), "a cycle around the lost frame was a sample"
     assert len(run.fed) - before == 5  # and every following cycle is one again
+    assert run.follows[before:] == [False, True, True, True, True]  # the first after the gap says so
+    assert all(run.follows[1:before])
     assert not any(np.allclose(w, double) or np.allclose(w, short) for _, w in run.fed)
 
 

@@ -3,7 +3,7 @@
 It forms H(k) with a Kronecker product, inverts with numpy.linalg, keeps full matrices for V,
 Q and the windows, and evaluates all five memberships: the equations as one would first type
 them. It is the baseline of ``youbot-hil bench step`` and, because it applies the same guards
-(D1-D9) in the same order, the tests check the fast implementation against it number for number.
+(D1-D10) in the same order, the tests check the fast implementation against it number for number.
 """
 
 from __future__ import annotations
@@ -27,14 +27,16 @@ class ReferenceStep:
         self.Jv = np.asarray(J0, dtype=float).reshape(24).copy()
         self.P = params.stkf.p0 * np.eye(24)
         self.window: deque[Array] = deque(maxlen=params.stkf.window)
-        self.V = np.zeros((3, 3))
+        self.run: deque[Array] = deque(maxlen=params.stkf.window)  # D10: innovations of an unbroken run
+        self.v_prev: Array | None = None  # D1: the last innovation, when the next sample follows it
+        self.dJv = np.zeros(24)
+        self.n_r = 0
         p = params.stkf
         ts = 0.005  # the loop period the tests and the step bench use
         self.r_spec = max(2.0 * (p.pose_sigma_m**2 + p.pose_resolution_m**2 / 12.0) / ts**2, 1e-12)
         self.r = self.r_spec
         self.over_gate = 0
         self.gate_open = 0
-        self.k = 0
         self.e_prev: Array | None = None
         w = np.asarray(params.fren.width, dtype=float)
         self.centers = np.outer(w, np.array([-2.0, -1.0, 0.0, 1.0, 2.0]))
@@ -45,9 +47,11 @@ class ReferenceStep:
         self.omega_prev = np.zeros(8)
 
     def stkf(self, omega: Array, y: Array) -> None:
-        """Eqs. 5-13 with D1-D9."""
+        """Eqs. 5-13 with D1-D10."""
         p = self.p.stkf
         if np.linalg.norm(omega) < p.omega_min:
+            self.run.clear()
+            self.v_prev = None
             return
         H = np.kron(np.eye(3), omega.reshape(1, 8))  # eq. 5
         R = self.r * np.eye(3)  # D1
@@ -61,26 +65,34 @@ class ReferenceStep:
         else:
             self.over_gate += 1
             if self.over_gate < p.nis_persist:
+                self.run.clear()
+                self.v_prev = None
                 return
             self.gate_open = p.window
         K = self.P @ H.T @ np.linalg.inv(M + R)  # eq. 6
         self.window.append(np.outer(v, v))
         C = sum(self.window) / len(self.window)  # eq. 9
         Q = p.q_weight * K @ C @ K.T  # eq. 8
-        self.V = np.outer(v, v) if self.k == 0 else (p.v_weight * self.V + np.outer(v, v)) / (1 + p.v_weight)
-        N = self.V - H @ Q @ H.T - p.softening * R  # eq. 11, D1's softening
-        b = np.trace(N) / np.trace(M)  # eq. 10
+        self.run.append(v)
+        n = len(self.run)
+        vbar = np.sum(self.run, axis=0) / n  # D10: the run's mean innovation, in place of eq. 12's V
+        b = (vbar @ vbar) / (p.softening * (np.trace(M) + 3 * self.r / n**2))  # eq. 10 with D10
         lam = min(b, p.lambda_max) if b >= 1.0 else 1.0  # eq. 13
         self.P = (np.eye(24) - K @ H) @ self.P * lam + Q + p.q_floor * np.eye(24)  # eq. 6
         self.P = (self.P + self.P.T) / 2.0
         tr = np.trace(self.P)
         if tr > p.p_max_trace:
             self.P = self.P * (p.p_max_trace / tr)
-        self.Jv = self.Jv + K @ v  # eq. 6
-        if p.r_adapt > 0.0 and in_gate:  # D1: Sage-Husa, bounded
+        if p.r_adapt > 0.0 and self.v_prev is not None:  # D1: second differences, bounded
             lo, hi = p.r_bounds[0] * self.r_spec, p.r_bounds[1] * self.r_spec
-            self.r = (1 - p.r_adapt) * self.r + p.r_adapt * float(np.clip((v @ v - np.trace(M)) / 3, lo, hi))
-        self.k += 1
+            d2 = v + self.dJv.reshape(3, 8) @ omega - self.v_prev  # v(k) with J_hat(k - 1), less v(k - 1)
+            sample = float(np.clip(d2 @ d2 * p.r_margin / 9, lo, hi))
+            self.n_r += 1
+            d = max(p.r_adapt, 1 / (self.n_r + p.r_start)) if sample > self.r else p.r_adapt
+            self.r = (1 - d) * self.r + d * sample
+        self.v_prev = v
+        self.dJv = K @ v
+        self.Jv = self.Jv + self.dJv  # eq. 6
 
     def fren(self, e: Array) -> Array:
         """Eq. 31: triangles with shoulders, normalised, weighted by Table 1."""

@@ -126,6 +126,7 @@ class TaskSpaceController:
         self._predicted = np.zeros(M_TASK)
         self._chi_prev = np.zeros(M_TASK)
         self._have_prev = False
+        self._fed_last = False  #: the last cycle gave the estimator its pair (the next one follows it)
         self._inv_ts = 1.0 / ts
 
     def start(self) -> None:
@@ -176,6 +177,7 @@ class TaskSpaceController:
         Always a finite omega: when one is not possible it is zero and ``fault`` says why.
         """
         have_y = self._have_prev and sample
+        follows, self._fed_last = self._fed_last, False
         if have_y:
             np.subtract(chi, self._chi_prev, out=self.y)
             self.y *= self._inv_ts  # Delta chi / Ts, the left side of eq. 3
@@ -184,7 +186,7 @@ class TaskSpaceController:
         if self.phase is Phase.TRACKING:
             if have_y:
                 try:
-                    inconsistent = self._estimate(omega_measured)
+                    inconsistent = self._estimate(omega_measured, follows)
                 except NotPositiveDefiniteError as err:  # S = H P H^T + R lost its definiteness: P broken
                     return self._refuse(f"estimator update: S not positive definite ({err}): P not finite")
                 if inconsistent:
@@ -217,12 +219,13 @@ class TaskSpaceController:
             self.omega[...] = 0.0
         return self.omega
 
-    def _estimate(self, omega_measured: Array) -> bool:
+    def _estimate(self, omega_measured: Array, follows: bool) -> bool:
         """The estimator's update and the monitor's view of it; True on a sustained inconsistency."""
         est = self.estimator
         np.matmul(est.J, omega_measured, out=self._predicted)  # what J_hat(k) predicted, before the update
         rejected = est.rejected
-        est.update(omega_measured, self.y)
+        est.update(omega_measured, self.y, follows)
+        self._fed_last = True
         if est.frozen or est.rejected != rejected:
             return False  # a sample the estimator did not use says nothing about it
         m = self.monitor

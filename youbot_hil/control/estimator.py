@@ -35,8 +35,12 @@ class JacobianEstimator(Protocol):
     def reset(self, J0: Array) -> None:
         """Restart from the initial estimate J0 (3x8)."""
 
-    def update(self, omega: Array, y: Array) -> None:
-        """One estimation step with omega(k) (8,) and y(k) = Delta chi / Ts (3,)."""
+    def update(self, omega: Array, y: Array, follows: bool = True) -> None:
+        """One estimation step with omega(k) (8,) and y(k) = Delta chi / Ts (3,).
+
+        ``follows``: this y starts at the chi where the previous update's ended (no cycle without
+        an update in between), so consecutive innovations share one pose sample.
+        """
 
 
 class EstimatorStatus:

@@ -8,14 +8,15 @@ innovations are larger than the filter expects, so the estimate follows a changi
 Deviations from the printed equations, each needed by a real estimator (docs/control.md):
   D1 measurement noise from the sensor, adapted: S = H P H^T + R, R = r I (the paper inverts
      H P H^T, singular at omega ~ 0). r starts at what the pose sensor's specified noise sigma and
-     resolution q give for y = Delta chi / Ts: 2 (sigma^2 + q^2 / 12) / Ts^2; it then follows the
-     innovations (Sage-Husa: r <- (1 - d) r + d (v^T v - tr H P H^T) / 3) on in-gate samples,
-     each sample clipped to the bounds to [r_bounds[0], r_bounds[1]] x the specified r. So the NIS is
-     consistent and the fading factor sees real change, not a mis-set noise level. R enters
-     N_k = V_k - H Q H^T - beta R (eq. 11) with the softening factor beta of the standard strong
-     tracking filter (Zhou and Frank): V_k (eq. 12) averages about two samples, so without beta
-     the chi-square spread of single innovations alone would set lambda_k > 1 on a quarter of the
-     steady steps.
+     resolution q give for y = Delta chi / Ts: 2 (sigma^2 + q^2 / 12) / Ts^2. It then follows the
+     innovations (Sage-Husa) through second differences: v(k) restated with J_hat(k - 1), less
+     v(k - 1), is the pose noise's second difference (variance 3 r per axis) plus the change of
+     the model error over one cycle, which is small while omega is smooth; so a model error (a
+     poor J_hat(0), a change) is not taken for noise, as v^T v - tr M would take it. The first
+     samples after a reset weigh 1 / (n + n0) while they raise r (a sensor noisier than its
+     datasheet is found within tens of samples; an over-confident filter chases noise), then
+     d = r_adapt; r falls only at d (a cautious filter is safe). Each sample is clipped to
+     [r_bounds[0], r_bounds[1]] x the specified r.
   D2 update freeze: no update while ||omega|| < omega_min (nothing to learn, P would drift).
   D3 lambda cap: lambda_k <= lambda_max, so one outlier cannot blow the covariance up.
   D4 Q floor: q_floor I is added to P(k+1), so the filter never stops adapting.
@@ -25,8 +26,9 @@ Deviations from the printed equations, each needed by a real estimator (docs/con
   D8 Q weight: Q_k = kappa K C K^T with kappa < 1 (kappa = 1 is the paper). With kappa = 1, once the
      windowed innovation covariance C matches S, Q_k puts back exactly the information the update
      took out (K S K^T), P never contracts, and from a poor J_hat(0) the gain can lock onto the
-     last samples' directions: the estimate zig-zags and never converges (2 of 12 random systems
-     in tests/test_stkf.py; all 12 converge with kappa = 0.5).
+     last samples' directions: the estimate zig-zags and never converges. After a 3x change of J
+     (tests/test_stkf.py) kappa = 1 and 0.5 stay locked 600 samples later in 12 of 12 random
+     systems; kappa = 0.1 converges in all 12.
   D9 outlier gate: a sample whose normalised innovation v^T S^-1 v exceeds nis_gate is not used
      (J, P and the innovation windows untouched), unless nis_persist such samples came in a
      row (then they are taken until one falls below the gate). Without it, one glitch (feedback
@@ -35,6 +37,13 @@ Deviations from the printed equations, each needed by a real estimator (docs/con
      leaves the excited subspace: seen over the bus as a divergence. A real change persists:
      from its nis_persist-th sample on, the next N samples are all taken (the gate stays open
      while the estimate converges to the new Jacobian); the fading factor does the rest.
+  D10 the fading factor's evidence: eq. 12's V_k averages about two samples, whose chi-square
+     spread hides any bias smaller than a few sigma. Instead, vbar, the mean innovation of the last
+     n <= N samples of an unbroken run, against its prediction under a consistent filter: the pose
+     noise telescopes in a sum of y = Delta chi / Ts, so vbar carries R / n^2 of it, while a model
+     error that P does not explain stays at full size. lambda_0 = vbar^T vbar / (beta (tr M_k +
+     3 r / n^2)) (eq. 10's ratio, beta the softening of Zhou and Frank's STF): lambda > 1 exactly
+     when the innovations are biased beyond what P and R explain (the orthogonality principle).
   Eq. 6 prints P(k+1) = [I - K H P] lambda + Q; the dimensionally consistent form (I - K H) P is used.
   Eq. 8 prints Q = K C K; the dimensionally consistent Q = K C K^T is used.
 """
@@ -58,8 +67,9 @@ class STKFParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    window: int = Field(20, ge=1, le=10_000, description="N, innovations averaged in C (eq. 9)")
-    v_weight: float = Field(0.95, gt=0.0, lt=1.0, description="weight of V_{k-1} in eq. 12 (paper: 0.95)")
+    window: int = Field(
+        20, ge=1, le=10_000, description="N, innovations averaged in C (eq. 9) and in the fading factor's mean (D10)"
+    )
     p0: float = Field(0.1, gt=0.0, description="P(0) = p0 I")
     pose_sigma_m: float = Field(
         2e-5, ge=0.0, le=0.1, description="D1: the pose sensor's specified noise, standard deviation per axis (m)"
@@ -68,10 +78,18 @@ class STKFParams(BaseModel):
     r_adapt: float = Field(
         0.002, ge=0.0, lt=1.0, description="D1: d of the Sage-Husa update of R (0: R stays as specified)"
     )
+    r_start: int = Field(
+        20, ge=1, description="D1: n0, the first samples' weight in R is 1 / (n + n0) until it falls to r_adapt"
+    )
+    r_margin: float = Field(
+        2.0, ge=1.0, description="D1: R is this multiple of the pose noise the second differences show"
+    )
     r_bounds: tuple[float, float] = Field(
         (0.01, 1000.0), description="D1: R stays within these multiples of the specified R"
     )
-    softening: float = Field(6.0, ge=1.0, description="D1: beta in N_k = V_k - H Q H^T - beta R (eq. 11)")
+    softening: float = Field(
+        6.0, ge=1.0, description="D10: beta, the innovations' mean must exceed beta x its predicted spread"
+    )
     omega_min: float = Field(1e-3, ge=0.0, description="D2: freeze below this ||omega||")
     lambda_max: float = Field(2.0, ge=1.0, description="D3: cap on lambda_k")
     q_floor: float = Field(1e-5, ge=0.0, description="D4: added to the diagonal of P(k+1)")
@@ -84,7 +102,7 @@ class STKFParams(BaseModel):
 
 
 class STKF:
-    """Jacobian estimator of eqs. 4-13 with guards D1-D9; all buffers allocated once."""
+    """Jacobian estimator of eqs. 4-13 with guards D1-D10; all buffers allocated once."""
 
     name = "stkf"
 
@@ -103,7 +121,6 @@ class STKF:
         self._PHt = np.empty((A_STATE, M_TASK))
         self._PHt3 = self._PHt.reshape(M_TASK, N_JOINT, M_TASK)
         self._K = np.empty((A_STATE, M_TASK))
-        self._K3 = self._K.reshape(M_TASK, N_JOINT, M_TASK)
         self._Sinv = np.empty((M_TASK, M_TASK))
         self._KD = np.empty((A_STATE, M_TASK))
         self._KDKt = np.empty((A_STATE, A_STATE))
@@ -116,7 +133,12 @@ class STKF:
         self._Psym = np.empty((A_STATE, A_STATE))
         self._P_diag = self.P.reshape(-1)[:: A_STATE + 1]  # strided view of diag(P)
         self._D_diag = self._D.reshape(-1)[:: M_TASK + 1]
-        self._tr_V = 0.0
+        self._vwin = np.zeros((p.window, M_TASK))  # D10: the last N innovations of an unbroken run
+        self._vsum = np.zeros(M_TASK)
+        self._vbar = np.zeros(M_TASK)
+        self._v_prev = np.zeros(M_TASK)
+        self._dJv = np.zeros(A_STATE)  # the last update's K_F v, to restate v(k) with J_hat(k - 1) (D1)
+        self._dJ = self._dJv.reshape(M_TASK, N_JOINT)
         self.innovation = np.zeros(M_TASK)
         self.lam = 1.0
         self.r = self.r_spec  #: R = r I, (m/s)^2 (D1)
@@ -135,8 +157,9 @@ class STKF:
         self._P_diag[...] = self.params.p0
         self._Cwin[...] = 0.0
         self._Csum[...] = 0.0
-        self._tr_V = 0.0
         self._n_innov = 0
+        self._n_r = 0
+        self._break()
         self._cidx = 0
         self.k = 0
         self.lam = 1.0
@@ -146,11 +169,26 @@ class STKF:
         self.rejected = 0
         self._gate.reset()
 
-    def update(self, omega: Array, y: Array) -> None:
-        """One STKF step with omega(k) and y(k) = Delta chi / Ts (eqs. 5-13)."""
+    def _break(self) -> None:
+        """The next sample does not follow the last one taken: D10's run and D1's lag product restart."""
+        self._vwin[...] = 0.0
+        self._vsum[...] = 0.0
+        self._n_run = 0
+        self._widx = 0
+        self._have_prev = False
+
+    def update(self, omega: Array, y: Array, follows: bool = True) -> None:
+        """One STKF step with omega(k) and y(k) = Delta chi / Ts (eqs. 5-13).
+
+        ``follows`` false: this y does not start where the last update's ended (a cycle in between
+        gave the estimator nothing), so the innovations' run of D10 and the lag product of D1 restart.
+        """
         p = self.params
+        if not follows:
+            self._break()
         if math.sqrt(float(omega @ omega)) < p.omega_min:  # D2
             self.frozen = True
+            self._break()
             return
         self.frozen = False
         r = self.r
@@ -166,6 +204,7 @@ class STKF:
         self.nis = nis = a * (s00 * a + 2.0 * (s01 * b + s02 * c)) + b * (s11 * b + 2.0 * s12 * c) + c * s22 * c
         if not self._gate.admit(nis):  # D9
             self.rejected += 1
+            self._break()
             return
         np.matmul(PHt, Sinv, out=K)  # K_F = P H^T S^-1 (eq. 6)
         vvT = self._vvT
@@ -180,16 +219,27 @@ class STKF:
             np.sum(self._Cwin, axis=0, out=self._Csum)
         self._n_innov = min(self._n_innov + 1, p.window)
         kC = np.multiply(self._Csum, p.q_weight / self._n_innov, out=self._C)  # kappa C (D8)
-        HK = omega @ self._K3  # H K_F (3x3)
-        tr_HQHt = float(np.vdot(HK @ kC, HK))  # tr(H Q_k H^T), Q_k = K_F kappa C K_F^T (eq. 8)
-        # V_k (eq. 12) only ever enters through its trace (eq. 10), and the trace is linear:
-        # tr V_k = (0.95 tr V_{k-1} + v^T v) / 1.95, so no 3x3 matrix is kept.
-        vv = float(v @ v)
-        self._tr_V = vv if self.k == 0 else (p.v_weight * self._tr_V + vv) / (1.0 + p.v_weight)
+        # D10, in place of eq. 12's V_k (about two samples): the mean vbar of the innovations of the
+        # last n <= N samples in an unbroken run. y = Delta chi / Ts, so the pose noise telescopes
+        # in a sum of n: vbar carries R / n^2 of it, while a model error the covariance does not
+        # explain stays at full size. Eqs. 10-11 with V = vbar vbar^T against its prediction under
+        # a consistent filter, M_k + R / n^2, softened by beta: lambda > 1 exactly when the
+        # innovations are biased beyond what P and R explain (the orthogonality principle).
+        i = self._widx
+        vsum = self._vsum
+        vsum -= self._vwin[i]
+        vsum += v
+        self._vwin[i] = v
+        self._widx = (i + 1) % p.window
+        if self._widx == 0:  # re-sum exactly once per window against round-off
+            np.sum(self._vwin, axis=0, out=vsum)
+        n = self._n_run = min(self._n_run + 1, p.window)
+        x, y1, z = vsum.tolist()
+        tr_V = (x * x + y1 * y1 + z * z) / (n * n)  # tr vbar vbar^T
         tr_M = float(M[0, 0] + M[1, 1] + M[2, 2])  # tr M_k (eq. 11)
-        tr_N = self._tr_V - tr_HQHt - p.softening * M_TASK * r  # tr N_k = tr(V_k - H Q_k H^T - beta R) (eq. 11, D1)
-        b = tr_N / tr_M if tr_M > 0.0 else 1.0  # eq. 10
-        self.lam = lam = min(b, p.lambda_max) if b >= 1.0 else 1.0  # eq. 13, D3
+        spread = p.softening * (tr_M + M_TASK * r / (n * n))
+        lam0 = tr_V / spread if spread > 0.0 else 1.0  # eq. 10
+        self.lam = lam = min(lam0, p.lambda_max) if lam0 >= 1.0 else 1.0  # eq. 13, D3
         # P(k+1) = (I - K H) P lambda + Q_k (eq. 6) = lambda P + K (kappa C - lambda S) K^T,
         # since K H P = K S K^T; one 24x24 product instead of two.
         D = np.multiply(M, -lam, out=self._D)
@@ -208,9 +258,17 @@ class STKF:
             P *= p.p_max_trace / tr
             tr = p.p_max_trace
         self.trace_p = tr
-        self._Jv += K @ v  # J_v(k+1) = J_v(k) + K_F v (eq. 6)
-        # D1: Sage-Husa, bounded: on in-gate samples, each clipped to the bounds before averaging
-        if p.r_adapt > 0.0 and nis <= p.nis_gate:
-            sample = min(max((vv - tr_M) / M_TASK, self._r_lo), self._r_hi)
-            self.r = (1.0 - p.r_adapt) * r + p.r_adapt * sample
+        # D1 first: v(k) restated with J_hat(k - 1), the estimate v(k - 1) was taken with
+        if p.r_adapt > 0.0 and self._have_prev:
+            x, y1, z = (self._dJ @ omega).tolist()
+            vp = self._v_prev
+            dx, dy, dz = a + x - float(vp[0]), b + y1 - float(vp[1]), c + z - float(vp[2])
+            sample = min(max((dx * dx + dy * dy + dz * dz) * p.r_margin / 9.0, self._r_lo), self._r_hi)
+            self._n_r += 1
+            d = max(p.r_adapt, 1.0 / (self._n_r + p.r_start)) if sample > r else p.r_adapt
+            self.r = (1.0 - d) * r + d * sample
+        self._v_prev[...] = v
+        self._have_prev = True
+        np.matmul(K, v, out=self._dJv)
+        self._Jv += self._dJv  # J_v(k+1) = J_v(k) + K_F v (eq. 6)
         self.k += 1
