@@ -135,7 +135,6 @@ class STKF:
         self._D_diag = self._D.reshape(-1)[:: M_TASK + 1]
         self._vwin = np.zeros((p.window, M_TASK))  # D10: the last N innovations of an unbroken run
         self._vsum = np.zeros(M_TASK)
-        self._vbar = np.zeros(M_TASK)
         self._v_prev = np.zeros(M_TASK)
         self._dJv = np.zeros(A_STATE)  # the last update's K_F v, to restate v(k) with J_hat(k - 1) (D1)
         self._dJ = self._dJv.reshape(M_TASK, N_JOINT)
@@ -147,7 +146,6 @@ class STKF:
         self.nis = 0.0  #: v^T S^-1 v of the last sample (D9)
         self.rejected = 0  #: samples refused by the outlier gate since the last reset (D9)
         self._gate = OutlierGate(p.nis_gate, p.nis_persist, p.window)  # D9, held open for N after a change
-        self.k = 0
         self.reset(J0 if J0 is not None else np.zeros((M_TASK, N_JOINT)))
 
     def reset(self, J0: Array) -> None:
@@ -161,7 +159,6 @@ class STKF:
         self._n_r = 0
         self._break()
         self._cidx = 0
-        self.k = 0
         self.lam = 1.0
         self.r = self.r_spec
         self.trace_p = A_STATE * self.params.p0
@@ -170,7 +167,7 @@ class STKF:
         self._gate.reset()
 
     def _break(self) -> None:
-        """The next sample does not follow the last one taken: D10's run and D1's lag product restart."""
+        """The next sample does not follow the last one taken: D10's run and D1's second difference restart."""
         self._vwin[...] = 0.0
         self._vsum[...] = 0.0
         self._n_run = 0
@@ -181,7 +178,7 @@ class STKF:
         """One STKF step with omega(k) and y(k) = Delta chi / Ts (eqs. 5-13).
 
         ``follows`` false: this y does not start where the last update's ended (a cycle in between
-        gave the estimator nothing), so the innovations' run of D10 and the lag product of D1 restart.
+        gave the estimator nothing), so the innovations' run of D10 and D1's second difference restart.
         """
         p = self.params
         if not follows:
@@ -219,12 +216,8 @@ class STKF:
             np.sum(self._Cwin, axis=0, out=self._Csum)
         self._n_innov = min(self._n_innov + 1, p.window)
         kC = np.multiply(self._Csum, p.q_weight / self._n_innov, out=self._C)  # kappa C (D8)
-        # D10, in place of eq. 12's V_k (about two samples): the mean vbar of the innovations of the
-        # last n <= N samples in an unbroken run. y = Delta chi / Ts, so the pose noise telescopes
-        # in a sum of n: vbar carries R / n^2 of it, while a model error the covariance does not
-        # explain stays at full size. Eqs. 10-11 with V = vbar vbar^T against its prediction under
-        # a consistent filter, M_k + R / n^2, softened by beta: lambda > 1 exactly when the
-        # innovations are biased beyond what P and R explain (the orthogonality principle).
+        # D10, in place of eq. 12's V_k: the mean innovation of the last n <= N samples of an
+        # unbroken run (a ring), against its prediction M_k + R / n^2 (the pose noise telescopes)
         i = self._widx
         vsum = self._vsum
         vsum -= self._vwin[i]
@@ -271,4 +264,3 @@ class STKF:
         self._have_prev = True
         np.matmul(K, v, out=self._dJv)
         self._Jv += self._dJv  # J_v(k+1) = J_v(k) + K_F v (eq. 6)
-        self.k += 1
