@@ -1,8 +1,8 @@
 """A straightforward, line-by-line implementation of one controller step (eqs. 5-13, 26-31).
 
-It forms H(k) with a Kronecker product, inverts with numpy.linalg, keeps full matrices for V,
-Q and the windows, and evaluates all five memberships: the equations as one would first type
-them. It is the baseline of ``youbot-hil bench step`` and, because it applies the same guards
+It forms H(k) with a Kronecker product, inverts with numpy.linalg, keeps full matrices for Q,
+the windows and the innovations' run, and evaluates all five memberships: the equations as one
+would first type them. It is the baseline of ``youbot-hil bench step`` and, because it applies the same guards
 (D1-D10) in the same order, the tests check the fast implementation against it number for number.
 """
 
