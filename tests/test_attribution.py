@@ -124,11 +124,12 @@ class Faulty(SimulatedYoubot):
 
     def write(self, command: DriveCommand, omega: np.ndarray) -> None:
         cue = self.cues.get(self.reads)
-        if cue == "gc":
-            junk = [[i] for i in range(300_000)]
-            for x in junk:
+        if cue == "garbage":  # cyclic garbage made in an earlier cycle, so the gc cycle only collects
+            self.garbage = [[i] for i in range(300_000)]
+            for x in self.garbage:
                 x.append(x)
-            del junk
+        elif cue == "gc":
+            self.garbage = []
             gc.collect()  # a collection in the cycle, not planned by the loop
         elif cue == "own_work":  # two periods of CPU time, however long the machine's load makes them
             end = time.thread_time() + 2 * PERIOD
@@ -152,7 +153,8 @@ def test_the_loop_names_each_injected_cause() -> None:
             inbound.queue.append(circle_setpoint(Circle(radius=0.3, height=0.55, laps=1, duration=20)).model_copy(
                 update={"queue": True}))  # fmt: skip
             start["k"] = hw.reads
-            hw.cues = {hw.reads + 100: "feedback_late", hw.reads + 200: "gc", hw.reads + 300: "own_work"}
+            hw.cues = {hw.reads + 100: "feedback_late", hw.reads + 150: "garbage", hw.reads + 200: "gc",
+                       hw.reads + 300: "own_work"}  # fmt: skip
         return bool(start["k"]) and hw.reads > start["k"] + 400
 
     loop.run(until=script)
