@@ -58,6 +58,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from youbot_hil.control.estimator import M_TASK, N_JOINT, Array
 from youbot_hil.control.linalg import spd3_inverse
 from youbot_hil.control.outlier_gate import OutlierGate
+from youbot_hil.control.window_sum import WindowSum
 
 A_STATE = M_TASK * N_JOINT  #: a = 24, eq. 4
 
@@ -126,16 +127,14 @@ class STKF:
         self._KDKt = np.empty((A_STATE, A_STATE))
         self._vvT = np.empty((M_TASK, M_TASK))
         self._vvT_flat = self._vvT.reshape(-1)  # view: one slice assignment beats np.multiply.outer at 3x3
-        self._Cwin = np.zeros((p.window, M_TASK, M_TASK))
-        self._Csum = np.zeros((M_TASK, M_TASK))
+        self._C_window = WindowSum(p.window, (M_TASK, M_TASK))  # eq. 9: the last N v v^T
         self._C = np.zeros((M_TASK, M_TASK))
         self._D = np.empty((M_TASK, M_TASK))
         self._Psym = np.empty((A_STATE, A_STATE))
         self._P_diag = self.P.reshape(-1)[:: A_STATE + 1]  # strided view of diag(P)
         self._D_diag = self._D.reshape(-1)[:: M_TASK + 1]
-        self._vwin = np.zeros((p.window, M_TASK))  # D10: the last N innovations of an unbroken run
-        self._vsum = np.zeros(M_TASK)
-        self._v_prev = np.zeros(M_TASK)
+        self._v_run = WindowSum(p.window, (M_TASK,))  # D10: the last N innovations of an unbroken run
+        self._v_prev: tuple[float, float, float] | None = None  # D1: v(k - 1), when the next sample follows it
         self._dJv = np.zeros(A_STATE)  # the last update's K_F v, to restate v(k) with J_hat(k - 1) (D1)
         self._dJ = self._dJv.reshape(M_TASK, N_JOINT)
         self.innovation = np.zeros(M_TASK)
@@ -153,12 +152,9 @@ class STKF:
         self.J[...] = J0
         self.P[...] = 0.0
         self._P_diag[...] = self.params.p0
-        self._Cwin[...] = 0.0
-        self._Csum[...] = 0.0
-        self._n_innov = 0
+        self._C_window.reset()
         self._n_r = 0
         self._break()
-        self._cidx = 0
         self.lam = 1.0
         self.r = self.r_spec
         self.trace_p = A_STATE * self.params.p0
@@ -168,11 +164,8 @@ class STKF:
 
     def _break(self) -> None:
         """The next sample does not follow the last one taken: D10's run and D1's second difference restart."""
-        self._vwin[...] = 0.0
-        self._vsum[...] = 0.0
-        self._n_run = 0
-        self._widx = 0
-        self._have_prev = False
+        self._v_run.reset()
+        self._v_prev = None
 
     def update(self, omega: Array, y: Array, follows: bool = True) -> None:
         """One STKF step with omega(k) and y(k) = Delta chi / Ts (eqs. 5-13).
@@ -206,28 +199,15 @@ class STKF:
         np.matmul(PHt, Sinv, out=K)  # K_F = P H^T S^-1 (eq. 6)
         vvT = self._vvT
         self._vvT_flat[:] = (a * a, a * b, a * c, b * a, b * b, b * c, c * a, c * b, c * c)  # v v^T, as np.outer
-        # C(k) = 1/N sum of the last N v v^T (eq. 9): a running sum over a ring of N
-        i = self._cidx
-        self._Csum += vvT
-        self._Csum -= self._Cwin[i]
-        self._Cwin[i] = vvT
-        self._cidx = (i + 1) % p.window
-        if self._cidx == 0:  # re-sum exactly once per window against round-off
-            np.sum(self._Cwin, axis=0, out=self._Csum)
-        self._n_innov = min(self._n_innov + 1, p.window)
-        kC = np.multiply(self._Csum, p.q_weight / self._n_innov, out=self._C)  # kappa C (D8)
+        C = self._C_window
+        C.push(vvT)  # C(k) = 1/N sum of the last N v v^T (eq. 9)
+        kC = np.multiply(C.sum, p.q_weight / C.n, out=self._C)  # kappa C (D8)
         # D10, in place of eq. 12's V_k: the mean innovation of the last n <= N samples of an
-        # unbroken run (a ring), against its prediction M_k + R / n^2 (the pose noise telescopes)
-        i = self._widx
-        vsum = self._vsum
-        vsum -= self._vwin[i]
-        vsum += v
-        self._vwin[i] = v
-        self._widx = (i + 1) % p.window
-        if self._widx == 0:  # re-sum exactly once per window against round-off
-            np.sum(self._vwin, axis=0, out=vsum)
-        n = self._n_run = min(self._n_run + 1, p.window)
-        x, y1, z = vsum.tolist()
+        # unbroken run, against its prediction M_k + R / n^2 (the pose noise telescopes)
+        run = self._v_run
+        run.push(v)
+        n = run.n
+        x, y1, z = run.sum.tolist()
         tr_V = (x * x + y1 * y1 + z * z) / (n * n)  # tr vbar vbar^T
         tr_M = float(M[0, 0] + M[1, 1] + M[2, 2])  # tr M_k (eq. 11)
         spread = p.softening * (tr_M + M_TASK * r / (n * n))
@@ -252,15 +232,14 @@ class STKF:
             tr = p.p_max_trace
         self.trace_p = tr
         # D1 first: v(k) restated with J_hat(k - 1), the estimate v(k - 1) was taken with
-        if p.r_adapt > 0.0 and self._have_prev:
+        vp = self._v_prev
+        if p.r_adapt > 0.0 and vp is not None:
             x, y1, z = (self._dJ @ omega).tolist()
-            vp = self._v_prev
-            dx, dy, dz = a + x - float(vp[0]), b + y1 - float(vp[1]), c + z - float(vp[2])
+            dx, dy, dz = a + x - vp[0], b + y1 - vp[1], c + z - vp[2]
             sample = min(max((dx * dx + dy * dy + dz * dz) * p.r_margin / 9.0, self._r_lo), self._r_hi)
             self._n_r += 1
             d = max(p.r_adapt, 1.0 / (self._n_r + p.r_start)) if sample > r else p.r_adapt
             self.r = (1.0 - d) * r + d * sample
-        self._v_prev[...] = v
-        self._have_prev = True
+        self._v_prev = (a, b, c)
         np.matmul(K, v, out=self._dJv)
         self._Jv += self._dJv  # J_v(k+1) = J_v(k) + K_F v (eq. 6)
