@@ -33,7 +33,7 @@ from firmware_sim.nodes.pose_sensor import PoseSensorNode
 from firmware_sim.nodes.slave import SlaveNode
 from firmware_sim.world.kinematics import YoubotKinematics
 from firmware_sim.world.plant import Plant
-from youbot_hil.infra.canbus import send_batch
+from youbot_hil.infra.canbus import batch_receiver, send_batch
 from youbot_hil.protocol.canopen import HEARTBEAT_BASE, NMT_COB, SDO_RX_BASE, SYNC_COB, SendOnlyNetwork
 from youbot_hil.protocol.youbot import N_DRIVES, POSE_NODE_ID
 
@@ -69,6 +69,7 @@ class Emulator:
     ) -> None:
         self.cfg = cfg
         self.bus = bus
+        self._receive = batch_receiver(bus)
         self.clock = clock
         self._on_event = on_event
         self._on_truth = on_truth
@@ -197,23 +198,24 @@ class Emulator:
         wake = min(wake, self.faults.next_due())
         wait = max(0.0, min(max_wait, wake - self.clock()))
         try:
-            msg = self.bus.recv(timeout=wait)
+            msgs = self._receive(wait)
         except can.CanError as err:
             self.stats.tx_errors += 1
             log.error("bus receive failed", error=str(err))
             time.sleep(max_wait)
             return
-        while msg is not None:
-            now = self.clock()
-            # the frames of one burst (a cycle's RPDOs come in one read) share one catch-up: physics steps
-            # are 5 ms apart by default, and a node timer is kept to within BURST_S
-            if now - self.now >= BURST_S:
-                self._advance(now)
-            self._on_frame(msg, now)
+        while msgs:
+            for msg in msgs:
+                now = self.clock()
+                # the frames of one burst (a cycle's RPDOs come in one read) share one catch-up: physics
+                # steps are 5 ms apart by default, and a node timer is kept to within BURST_S
+                if now - self.now >= BURST_S:
+                    self._advance(now)
+                self._on_frame(msg, now)
             try:
-                msg = self.bus.recv(timeout=0.0)
+                msgs = self._receive(0.0)
             except can.CanError:
-                msg = None
+                msgs = ()
         self._flush(self.clock())
 
     def _advance(self, now: float) -> None:
@@ -349,7 +351,8 @@ class Emulator:
         msgs = []
         while out and out[0][0] <= now:
             _, _, cob, data = heapq.heappop(out)
-            msgs.append(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+            # positional: python-can's keyword parsing cost as much as the rest of the constructor
+            msgs.append(can.Message(0.0, cob, False, False, False, None, None, data))
         try:
             send_batch(self.bus, msgs)
         except can.CanError as err:

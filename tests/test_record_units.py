@@ -171,7 +171,7 @@ def _recorded(tmp_path: Path, feed: list[tuple[str, bytes, bool]]) -> list[tuple
     rec = Recorder(sink, keys, "virtual:x")
     for i, (suffix, payload, put) in enumerate(feed):
         rec.sample(f"{keys.root}/{suffix}", payload, "application/json", put, 1_000 + i)
-    rec.frame(can.Message(arbitration_id=1, data=b"", timestamp=0.0), 5_000)
+    rec.frames([can.Message(arbitration_id=1, data=b"", timestamp=0.0)], 5_000)
     sink.close(rec.stats())
     return [(m.topic, m.log_time, m.publish_time, m.data) for m in Recording(tmp_path / "r.mcap").messages()]
 
@@ -209,10 +209,10 @@ def test_a_torn_file_reads_up_to_its_last_chunk(tmp_path: Path) -> None:
     sink = McapSink(tmp_path / "t.mcap", {"versions": {"x": "1"}})
     rec = Recorder(sink, Keys("r"), "virtual:x")
     for i in range(100):
-        rec.frame(can.Message(arbitration_id=i, data=b"\x01", timestamp=1.8e9 + i), 1_000 + i)
+        rec.frames([can.Message(arbitration_id=i, data=b"\x01", timestamp=1.8e9 + i)], 1_000 + i)
     sink.flush()
     for i in range(100, 150):
-        rec.frame(can.Message(arbitration_id=i, data=b"\x01", timestamp=1.8e9 + i), 1_000 + i)
+        rec.frames([can.Message(arbitration_id=i, data=b"\x01", timestamp=1.8e9 + i)], 1_000 + i)
     sink.flush()
     data = (tmp_path / "t.mcap").read_bytes()
     sink.abandon()

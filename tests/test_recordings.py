@@ -138,7 +138,7 @@ def _mcap(path: Path, frames: list[can.Message]) -> Path:
     sink = McapSink(path, {})
     rec = Recorder(sink, Keys("r"), "virtual:x")
     for i, msg in enumerate(frames):
-        rec.frame(msg, 1_900_000_000_000_000_000 + i)
+        rec.frames([msg], 1_900_000_000_000_000_000 + i)
     sink.close(rec.stats())
     return path
 

@@ -310,7 +310,9 @@ class SocketcandHub:
                     if len(buf) > limit:
                         self._drop_locked(client, f"output backlog over {limit} bytes")
         if self._locals or self._observers:
-            msg = can.Message(timestamp=ns / 1e9, arbitration_id=arb_id, is_extended_id=is_ext, data=data, is_rx=True)
+            # positional (timestamp, id, extended, remote, error, channel, dlc, data): keyword parsing cost as
+            # much as the rest of python-can's constructor
+            msg = can.Message(ns / 1e9, arb_id, is_ext, False, False, None, None, data)
             for bus in self._locals:
                 if bus is not source:
                     bus.deliver(msg)

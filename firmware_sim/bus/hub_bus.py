@@ -64,6 +64,24 @@ class HubBus(can.BusABC):
                 pass
         return super().recv(timeout)
 
+    def recv_batch(self, timeout: float | None = None) -> list[can.Message]:
+        """Every queued frame, else what one receive gives within ``timeout`` (empty: nothing came).
+
+        What canbus.batch_receiver uses on this bus: the emulator takes a whole read's frames (a cycle's
+        RPDOs) in one call instead of one Python call per frame.
+        """
+        q = self._queue
+        out: list[can.Message] = []
+        if self._filters is None and not self._is_shutdown:
+            pop = q.popleft  # the hub appends from its thread while this one pops: a deque allows both
+            while q and (msg := q[0]) is not None:
+                pop()
+                out.append(msg)
+        if out:
+            return out
+        msg = self.recv(timeout)
+        return [] if msg is None else [msg]
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self._is_shutdown:
             raise can.CanOperationError(f"{self.channel_info} is shut down")

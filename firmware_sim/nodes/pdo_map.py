@@ -25,6 +25,7 @@ class CompiledPdo:
     trans_type: int
     fmt: struct.Struct
     entries: tuple[tuple[int, int], ...]  # (index, subindex) per mapped object
+    spans: tuple[slice, ...]  # where each mapped object's bytes are in the PDO's data
 
     @property
     def size(self) -> int:
@@ -39,10 +40,15 @@ def compile_pdo(store: ObjectStore, comm: int, mapping: int, number: int) -> Com
     cob = store.get(comm, 1)
     trans = store.get(comm, 2)
     entries = []
+    spans = []
     fmt = "<"
     for sub in range(1, store.get(mapping, 0) + 1):
         e = store.get(mapping, sub)
         index, subindex = e >> 16, (e >> 8) & 0xFF
+        start = struct.calcsize(fmt)
         fmt += STRUCT_CODES[store.variable(index, subindex).data_type or 0]
         entries.append((index, subindex))
-    return CompiledPdo(number, cob & 0x7FF, not cob & 0x80000000, trans, struct.Struct(fmt), tuple(entries))
+        spans.append(slice(start, struct.calcsize(fmt)))
+    return CompiledPdo(
+        number, cob & 0x7FF, not cob & 0x80000000, trans, struct.Struct(fmt), tuple(entries), tuple(spans)
+    )

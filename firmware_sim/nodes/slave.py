@@ -196,8 +196,11 @@ class SlaveNode:
     def apply_rpdo(self, pdo: CompiledPdo, data: bytes) -> None:
         """Write the mapped objects of one RPDO (subclasses act on them)."""
         values = pdo.fmt.unpack_from(data)
-        for key, value in zip(pdo.entries, values, strict=True):
-            self.store.values[key] = self.store.variable(*key).encode_raw(value)
+        stored = self.store.values
+        # an object's bytes in the PDO are its value as SDO reads it (little-endian, its own size):
+        # kept as they came, without canopen's encode per value (the emulator's costliest step at SYNC)
+        for key, span, value in zip(pdo.entries, pdo.spans, values, strict=True):
+            stored[key] = data[span]
             self.on_mapped_write(key, int(value))
 
     def on_mapped_write(self, key: tuple[int, int], value: int) -> None:

@@ -17,7 +17,7 @@ import can
 import structlog
 import zenoh
 
-from youbot_hil.infra.canbus import open_bus
+from youbot_hil.infra.canbus import BatchReceiver, batch_receiver, open_bus
 from youbot_hil.infra.events import EventLog
 from youbot_hil.infra.zenoh_session import json_encoding
 from youbot_hil.record.channel_writer import Recorder, WallClock
@@ -118,6 +118,7 @@ class RecorderLoop:
         self._dropped_reported = 0
         self._dropped_at = 0.0
         self._bus = bus
+        self._receive: BatchReceiver | None = None if bus is None else batch_receiver(bus)
         self._events = events
         self._opts = opts
         self._clock = WallClock()
@@ -158,8 +159,8 @@ class RecorderLoop:
                 return
 
     def _frames(self, wait_s: float) -> int:
-        bus = self._bus
-        if bus is None:
+        receive = self._receive
+        if receive is None:
             self._reopen()
             if wait_s:
                 time.sleep(wait_s)
@@ -167,19 +168,21 @@ class RecorderLoop:
         n = 0
         try:
             cpu = time.thread_time()
-            msg = bus.recv(wait_s)
-            if msg is None and wait_s:
+            # every frame of a read at once where the bus can (the hub's): a Python call and BusABC.recv's
+            # bookkeeping per frame were a fifth of the recorder's CPU
+            msgs = receive(wait_s)
+            if not msgs and wait_s:
                 # python-can's socketcand client reports a closed connection (the hub drops a client
                 # that falls too far behind) by spinning through every wait instead of sleeping in it
                 self._spins = self._spins + 1 if time.thread_time() - cpu > wait_s / 2 else 0
                 if self._spins >= DEAD_SPINS:
                     self._lost("the connection to the bus closed")
-            while msg is not None:
-                self.rec.frame(msg, self._clock.now_ns())
-                n += 1
+            while msgs:
+                self.rec.frames(msgs, self._clock.now_ns())
+                n += len(msgs)
                 if n >= FRAMES_PER_TURN:
                     break
-                msg = bus.recv(0.0)
+                msgs = receive(0.0)
         except can.CanError as err:
             self._lost(str(err))
         return n
@@ -189,7 +192,7 @@ class RecorderLoop:
         self._events.put("fault", "CAN bus lost: recording Zenoh only", reason=reason, detail={"bus": self._opts.can})
         if self._bus is not None:
             self._bus.shutdown()
-        self._bus = None
+        self._bus = self._receive = None
         self._spins = 0
         self._reopen_at = time.monotonic() + REOPEN_S
 
@@ -197,11 +200,12 @@ class RecorderLoop:
         if self._opts.can is None or time.monotonic() < self._reopen_at:
             return
         try:
-            self._bus = open_bus(self._opts.can)
+            bus = open_bus(self._opts.can)
         except (can.CanError, OSError, ValueError) as err:
             log.info("CAN bus still lost", bus=self._opts.can, error=str(err))
             self._reopen_at = time.monotonic() + REOPEN_S
             return
+        self._bus, self._receive = bus, batch_receiver(bus)
         self._events.put("recovered", "CAN bus back: recording it again", detail={"bus": self._opts.can})
 
     def _samples(self) -> int:
