@@ -151,10 +151,12 @@ def test_rpdo_remapped_with_the_mode_of_operation(rig: Rig) -> None:
     rp[0x60FF].raw = v
     mark = rig.log.mark()
     rig.log.wait_for(lambda m: m.arbitration_id == 0x287 and abs(struct.unpack("<ih", m.data)[0] - v) < 0.02 * v, mark)
+    assert node.sdo[0x60FF].raw == v  # an object an RPDO wrote reads back by SDO as the RPDO carried it
     # an unsupported mode by RPDO cannot be refused with an abort: the drive keeps its mode
     rp[0x6060].raw = 3
     time.sleep(0.1)
     assert node.sdo[0x6061].raw == 9
+    assert node.sdo[0x6060].raw == 9
 
 
 # ---------------------------------------------------------------------- CiA 402 in mode 9

@@ -223,6 +223,33 @@ def test_a_local_batch_is_on_the_bus_in_order_and_reaches_everyone_else(
     assert key(local1.recv(timeout=LIVENESS_S)) == (0x80, False, b"")  # 0x100 never went on the bus
 
 
+def test_a_local_batch_receive_takes_every_queued_frame_in_order_and_loses_none(
+    hub: SocketcandHub, parts: Participants
+) -> None:
+    """recv_batch (what the emulator's loop reads with) while a client's frames keep coming through the
+    hub's thread: every frame once, in bus order; an empty wait gives an empty batch; after stop it fails."""
+    a = parts.client()
+    local = parts.local("emulator")
+    n = 600
+    sender = threading.Thread(
+        target=lambda: [a.send(frame(0x100 + i % 0x600, i.to_bytes(2, "little"))) for i in range(n)]
+    )
+    sender.start()
+    got: list[int] = []
+    deadline = time.monotonic() + LIVENESS_S
+    while len(got) < n and time.monotonic() < deadline:
+        got += [int.from_bytes(m.data, "little") for m in local.recv_batch(0.05)]
+    sender.join()
+    assert got == list(range(n))
+    assert local.recv_batch(0.01) == []
+    other = parts.local("other")
+    other.send_batch([frame(0x181 + i) for i in range(20)])  # queued at once: taken in one call
+    assert [m.arbitration_id for m in local.recv_batch(LIVENESS_S)] == [0x181 + i for i in range(20)]
+    hub.stop()
+    with pytest.raises(can.CanOperationError):
+        local.recv_batch(0.01)
+
+
 def test_clients_joining_a_busy_bus_complete_the_handshake(hub: SocketcandHub, parts: Participants) -> None:
     """Frames never share a read with a handshake reply, however busy the bus is when a client joins."""
     bus_order: list[bytes] = []
