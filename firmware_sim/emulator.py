@@ -361,8 +361,7 @@ class Emulator:
                 log.error("bus send failed", error=str(err), errors=self.stats.tx_errors)
             return
         self.stats.frames_tx += len(msgs)
-        for m in msgs:
-            self.meter.add(now, len(m.data))
+        self.meter.add_batch(now, [len(m.data) for m in msgs])
 
     # ------------------------------------------------------------------ ground truth and events
 

@@ -10,6 +10,9 @@ import json
 import subprocess
 import sys
 
+from firmware_sim.bus.load import BusLoadMeter
+from youbot_hil.protocol.bus_time import frame_bits
+
 RATE = 100.0
 SECONDS = 2.0
 
@@ -44,3 +47,17 @@ def test_bench_reports_every_frame_and_the_expected_bus_load() -> None:
 def test_bench_refuses_bad_arguments() -> None:
     assert bench("--rate", "0").returncode == 2
     assert bench("--can", "socketcand://127.0.0.1:29536").returncode == 2  # never a fixed port
+
+
+def test_a_burst_counted_at_once_loads_the_bus_as_its_frames_one_by_one() -> None:
+    one, burst = BusLoadMeter(), BusLoadMeter()
+    dlcs = [6] * 18 + [8, 6, 0, 1]
+    for k in range(3):
+        t = 0.4 * k
+        for n in dlcs:
+            one.add(t, n)
+        burst.add_batch(t, dlcs)
+    assert (burst.frames, burst.total_bits) == (one.frames, one.total_bits) == (66, 3 * sum(map(frame_bits, dlcs)))
+    loads = [(burst.load_pct(t), one.load_pct(t)) for t in (0.8, 1.1, 1.5, 2.0)]  # the window drops them in turn
+    assert all(a == b for a, b in loads)
+    assert loads[0][0] > loads[1][0] > loads[2][0] > loads[3][0] == 0.0

@@ -34,6 +34,15 @@ class BusLoadMeter:
         self._expire(t)
         return bits
 
+    def add_batch(self, t: float, dlcs: list[int]) -> None:
+        """Count frames of standard IDs all seen at time t (a burst the emulator sends): one window entry."""
+        bits = sum([frame_bits(n) for n in dlcs])
+        self._events.append((t, bits))
+        self._bits_in_window += bits
+        self.frames += len(dlcs)
+        self.total_bits += bits
+        self._expire(t)
+
     def _expire(self, now: float) -> None:
         ev = self._events
         horizon = now - self.window_s
