@@ -28,6 +28,8 @@ STEP_COLS = [
     ("speedup_vs_reference", "speed-up"),
     ("median_pct_of_period", "% of 5 ms"),
     ("alloc_growth_bytes", "memory growth (bytes)"),
+    ("after_sleep_median_us", "median after a 5 ms sleep (us)"),
+    ("after_sleep_ratio", "ratio to back to back"),
 ]
 ZENOH_COLS = [
     ("setpoint_to_bus_p50_ms", "p50 (ms)"),
@@ -435,6 +437,15 @@ def generate(results: Path, docs: Path) -> Path:
     if r:
         out.append(_table([r], STEP_COLS))
         out.append(f"\nGoal: at least 2x the reference, median under 50 us, no growth: **{_f(r['pass'])}**.\n")
+        if "after_sleep_ratio" in r:
+            out.append(
+                "\n*After a 5 ms sleep*: the same step, timed as the loop runs it, sleeping one period before each "
+                "step. A thread that slept on these VMs finds its caches cold (measured by hand on 2026-12-25: a "
+                "spin-wait in place of the sleep cost 1.5x, a spin-wait that streams 64 MB through the caches as "
+                "much as the sleep, 2.2x), so every line a 200 Hz process runs costs it about this ratio over the "
+                "back-to-back figure. It is why each process's CPU per cycle (below) is several times what its code "
+                "costs warm, and why the way to less CPU is less code run per cycle, not faster code.\n"
+            )
 
     res = _table_section(
         out,

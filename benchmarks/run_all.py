@@ -101,7 +101,7 @@ def _scale(quick: bool) -> dict[str, Any]:
 def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
     """(name, job) in the order they run."""
     return [
-        ("step", lambda: step.run(steps=5_000 if quick else 20_000)),
+        ("step", lambda: step.run(steps=5_000 if quick else 20_000, asleep_steps=300 if quick else 1000)),
         ("alloc", lambda: alloc.run(cycles=2000 if quick else 6000)),
         ("accuracy_offline", lambda: {"rows": accuracy.offline(quick)}),
         ("evaluation", lambda: evaluate.evaluate(seeds=2 if quick else 5, quick=quick)),

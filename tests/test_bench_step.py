@@ -10,10 +10,10 @@ from youbot_hil.control.controller import ControllerParams, TaskSpaceController
 
 
 def test_bench_step_reports_and_does_not_grow_memory() -> None:
-    r = step.run(steps=1500, block=250)
+    r = step.run(steps=1500, block=250, asleep_steps=60)
     for key in ("median_us", "p99_us", "reference_median_us", "speedup_vs_reference", "alloc_growth_bytes"):
         assert key in r
-    assert r["median_us"] > 0 and r["reference_median_us"] > 0
+    assert r["median_us"] > 0 and r["reference_median_us"] > 0 and r["after_sleep_median_us"] > 0
     assert r["alloc_growth_bytes"] == 0
 
 

@@ -51,8 +51,28 @@ def _fast(params: ControllerParams, J0: np.ndarray) -> TaskSpaceController:
     return c
 
 
-def run(steps: int = 20_000, block: int = 500, seed: int = 0) -> dict[str, Any]:
-    """Time both implementations; returns the JSON fields of the report."""
+def after_sleep_ns(params: ControllerParams, J0: np.ndarray, x: _Inputs, steps: int) -> list[int]:
+    """The fast step timed as the loop runs it: after sleeping one period before each step.
+
+    On these virtual machines a thread that slept finds its caches cold: the same step costs 2-4x what
+    it costs back to back (a spin-wait in place of the sleep, 1.5x; one that streams 64 MB through the
+    caches, as much as the sleep), and that, not the warm figure, is what a 200 Hz process pays each
+    cycle for every line it runs.
+    """
+    c = _fast(params, J0)
+    c.step(x.chi[0], x.omega[0], x.chi_d[0], x.chi_d_dot[0])
+    clock, sleep = time.perf_counter_ns, time.sleep
+    out: list[int] = []
+    for k in range(1, steps + 1):
+        sleep(TS)
+        t0 = clock()
+        c.step(x.chi[k], x.omega[k], x.chi_d[k], x.chi_d_dot[k])
+        out.append(clock() - t0)
+    return out
+
+
+def run(steps: int = 20_000, block: int = 500, seed: int = 0, asleep_steps: int = 1000) -> dict[str, Any]:
+    """Time both implementations, and the fast one after a period asleep; returns the JSON fields."""
     params = ControllerParams()
     J, x = _inputs(steps + 1, seed)
     J0 = J + 0.1 * np.random.default_rng(seed + 1).normal(size=J.shape)
@@ -75,6 +95,7 @@ def run(steps: int = 20_000, block: int = 500, seed: int = 0) -> dict[str, Any]:
                 t0 = clock()
                 ref.step(x.chi[k], x.chi[k - 1], x.omega[k], x.chi_d[k], x.chi_d_dot[k], TS)
                 ref_ns.append(clock() - t0)
+        asleep = np.asarray(after_sleep_ns(params, J0, x, min(asleep_steps, steps))[20:]) / 1e3
     finally:
         if gc_was:
             gc.enable()
@@ -91,6 +112,8 @@ def run(steps: int = 20_000, block: int = 500, seed: int = 0) -> dict[str, Any]:
         "reference_median_us": ref_median,
         **percentiles(r, "reference", "_us", (99,), with_max=False),
         "speedup_vs_reference": ref_median / median,
+        "after_sleep_median_us": float(np.median(asleep)),
+        "after_sleep_ratio": float(np.median(asleep)) / median,
         "period_us": TS * 1e6,
         "median_pct_of_period": 100.0 * median / (TS * 1e6),
         "alloc_growth_bytes": growth,
