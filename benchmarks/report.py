@@ -616,7 +616,8 @@ def generate(results: Path, docs: Path) -> Path:
                     f"**{n}{' (the most tried)' if n == most else ''}** at {float(rate):g} Hz"
                     for rate, n in fits.items()
                 )
-                + " (each run once: on these machines one stall can break a single run's p99).\n"
+                + " (a count that failed was run once more: one stall on these "
+                "machines can break a single run's p99).\n"
             )
         out.append("\nSee [scaling.md](scaling.md) for what a fleet across many machines needs.\n")
     path = docs / "results.md"
