@@ -219,7 +219,9 @@ class Emulator:
         self._flush(self.clock())
 
     def _advance(self, now: float) -> None:
-        """Physics up to now, node timers, fault timers, due replies."""
+        """Physics up to now, node timers, fault timers, due replies (nothing if already done for now)."""
+        if now == self.now:  # a SYNC's frame caught up, then _physics_to asks again for the same instant
+            return
         self.now = now
         if now - self._phys_t > 10.0:  # suspended for long: do not replay more than 10 s
             self._phys_t = now - 10.0

@@ -309,11 +309,14 @@ class SocketcandHub:
                     queued = True
                     if len(buf) > limit:
                         self._drop_locked(client, f"output backlog over {limit} bytes")
-        if self._locals or self._observers:
+        local = self._locals
+        # a message only for someone to receive it: the emulator is usually the one local participant, and
+        # its own frames (most of the bus) need none
+        if self._observers or (local and (len(local) > 1 or local[0] is not source)):
             # positional (timestamp, id, extended, remote, error, channel, dlc, data): keyword parsing cost as
             # much as the rest of python-can's constructor
             msg = can.Message(ns / 1e9, arb_id, is_ext, False, False, None, None, data)
-            for bus in self._locals:
+            for bus in local:
                 if bus is not source:
                     bus.deliver(msg)
                     self._locals_pending = True
