@@ -27,19 +27,17 @@ class BusLoadMeter:
     def add(self, t: float, dlc: int, extended: bool = False) -> int:
         """Count one frame seen at time t; returns its bits."""
         bits = frame_bits(dlc, extended)
-        self._events.append((t, bits))
-        self._bits_in_window += bits
-        self.frames += 1
-        self.total_bits += bits
-        self._expire(t)
+        self._count(t, bits, 1)
         return bits
 
     def add_batch(self, t: float, dlcs: list[int]) -> None:
         """Count frames of standard IDs all seen at time t (a burst the emulator sends): one window entry."""
-        bits = sum([frame_bits(n) for n in dlcs])
+        self._count(t, sum([frame_bits(n) for n in dlcs]), len(dlcs))
+
+    def _count(self, t: float, bits: int, frames: int) -> None:
         self._events.append((t, bits))
         self._bits_in_window += bits
-        self.frames += len(dlcs)
+        self.frames += frames
         self.total_bits += bits
         self._expire(t)
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterable
+from collections.abc import Sequence
 from typing import Final
 
 import can
@@ -149,17 +149,15 @@ class Recorder:
         )
         self._count(INVALID_TOPIC)
 
-    def frames(self, msgs: Iterable[can.Message], now_ns: int) -> None:
+    def frames(self, msgs: Sequence[can.Message], now_ns: int) -> None:
         """CAN frames received at now_ns, each with its bus timestamp as publish_time."""
         write, lag_max = self._sink.write, self.can_lag_max_s
-        n = 0
         now_s = now_ns * 1e-9
         for msg in msgs:
             ts = msg.timestamp
             write(CAN_TOPIC, now_ns, int(ts * 1e9) if ts > 0.0 else now_ns, can_frame_json(msg))
-            n += 1
             lag_max = max(lag_max, now_s - ts)
-        self.can_frames += n
+        self.can_frames += len(msgs)
         self.can_lag_max_s = lag_max
 
     def stats(self) -> dict[str, str]:
