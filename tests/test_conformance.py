@@ -364,6 +364,28 @@ def test_injected_fault_emcy_and_reset(rig: Rig, nid: int, code: int, register: 
     assert all(e[0] != code for n in DRIVE_NODE_IDS if n != nid for e in rig.emcys(n))
 
 
+def test_a_drive_reset_by_nmt_reports_its_new_power_drive_state(rig: Rig) -> None:
+    # reset node makes the drive's state machine anew: its TPDOs must carry the new one's statusword
+    nid = 2
+    operate(rig, {nid: 0.2})
+    mark = rig.log.mark()
+    rig.emulator.call(lambda emu: emu.inject(SimFault(fault="emcy", node=nid, code=0x2310)))
+    rig.log.wait_for(
+        lambda m: m.arbitration_id == 0x180 + nid and sw_state(struct.unpack("<Hi", m.data)[0]) == "FAULT",
+        mark,
+        "Fault in TPDO1",
+    )
+    mark = rig.log.mark()
+    rig.send(0x000, bytes((0x81, nid)))  # reset node
+    rig.log.wait_for(lambda m: m.arbitration_id == 0x700 + nid and m.data == b"\x00", mark, "boot-up")
+    rig.send(0x000, bytes((0x01, nid)))  # start
+    rig.log.wait_for(
+        lambda m: m.arbitration_id == 0x180 + nid and sw_state(struct.unpack("<Hi", m.data)[0]) == "SWITCH ON DISABLED",
+        mark,
+        "Switch On Disabled in TPDO1 after the reset",
+    )
+
+
 def test_arm_joint_into_its_position_limit() -> None:
     # joint 2 (node 6) starts 0.07 rad from its lower limit of -65 degrees
     cfg = load_emulator_config(None)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
+import random
 import socket
 import struct
 import threading
@@ -19,8 +20,11 @@ from collections.abc import Callable, Iterator
 import can
 import pytest
 
+from firmware_sim.bus import hub as hub_module
 from firmware_sim.bus.hub import SocketcandHub
 from firmware_sim.bus.hub_bus import HubBus
+from firmware_sim.bus.socketcand import parse_sends
+from youbot_hil.infra.hubcan import HubBus as HubBusClient
 
 pytestmark = pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")
 
@@ -515,3 +519,71 @@ def test_without_an_io_thread_a_client_is_served_only_while_the_participant_rece
         finally:
             sock.close()
             p.close()
+
+
+# ---------------------------------------------------------------------------------------------------- parsing
+
+#: pieces of a client's input: what the fast path takes (youbot_hub's lines, whitespace), and what it leaves to
+#: the general parser (python-can's socketcand lines, every kind of bad input, whitespace to str but not to bytes)
+_SENDS = [
+    *(HubBusClient._line(frame(cob, bytes(range(n)))) for cob, n in ((0x080, 0), (0x201, 8), (0x7FF, 3))),
+    "< send 201 8 0F 00 E8 03 00 00 00 00 >",  # upper-case digits
+    " ",
+    "\r\n\t",
+]
+_OTHERS = [
+    "< send 123 2 f 1a >",  # python-can's 1-digit byte
+    "< send 1ABCDEF0 1 ab >",  # extended
+    "< send 123 2 01 >",  # LEN does not match
+    "< send 800 0  >",  # over 0x7FF
+    "< send 123 9 00 00 00 00 00 00 00 00 00 >",  # LEN over 8
+    "< send 123 1 00>",  # no space before '>': general parser only
+    "< echo >",
+    "< frobnicate >",
+    "<>",
+    "< send 123 1 ff",  # never closed
+    "garbage",
+    "\x85",  # whitespace to str, not to bytes.isspace
+    "\xa0",
+    "\xe9",
+]
+
+
+def _observed_parse(buf_reads: list[bytes], parse: str) -> tuple[list[Key], int, bytes, bool]:
+    """What one parse method puts on the bus for these reads, with the hub's malformed count, the client's
+    unparsed tail and its bad-run flag after the last read."""
+    got: list[Key] = []
+    hub = SocketcandHub(port=0)
+    hub.add_observer(lambda m: got.append(key(m)))
+    a, b = socket.socketpair()
+    try:
+        client = hub_module._Client(a, "test")
+        client.state = hub_module._RAW
+        for data in buf_reads:
+            getattr(hub, parse)(client, client.inbuf + data if client.inbuf else data)  # as _read does
+        return got, hub.stats().malformed, client.inbuf, client.bad_run
+    finally:
+        a.close()
+        b.close()
+
+
+def test_the_fast_path_for_a_burst_of_sends_puts_on_the_bus_what_the_general_parser_does() -> None:
+    rng = random.Random(15)
+    fast_taken = 0
+    for _ in range(3000):
+        text = "".join(rng.choice(_SENDS if rng.random() < 0.8 else _OTHERS) for _ in range(rng.randint(1, 8)))
+        raw = text.encode("latin-1")
+        cut = sorted(rng.sample(range(len(raw) + 1), rng.randint(0, 2)))
+        reads = [raw[i:j] for i, j in zip([0, *cut], [*cut, len(raw)], strict=True) if j > i]
+        fast_taken += any(parse_sends(r) is not None for r in reads)
+        assert _observed_parse(reads, "_parse") == _observed_parse(reads, "_parse_messages"), reads
+    assert fast_taken > 100  # the comparison covered the fast path, not only the fallback
+
+
+def test_a_cycle_of_master_frames_takes_the_fast_path_and_anything_else_does_not() -> None:
+    cycle = [frame(0x080), *(frame(0x200 + n, bytes([n, 0, 0xE8, 3, 0, 0, 0, 0])) for n in range(1, 10))]
+    text = "".join(HubBusClient._line(m) for m in cycle).encode()
+    assert parse_sends(text) == [(m.arbitration_id, bytes(m.data)) for m in cycle]
+    assert parse_sends(text + b" \r\n") is not None
+    for other in (text[:-1], text + b"< echo >", text + b"\xa0", b"< send 1ABCDEF0 1 ab >", b"< send 123 2 01 >"):
+        assert parse_sends(other) is None, other

@@ -5,7 +5,9 @@ reader on a torn file, candump lines, the recorder's choice of channel and time,
 from __future__ import annotations
 
 import base64
+import io
 import json
+import random
 import threading
 import time
 from pathlib import Path
@@ -15,6 +17,7 @@ import can
 import jsonschema
 import pytest
 import zenoh
+from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel, ValidationError
 
 from youbot_hil.infra.config_files import DATA_DIR as CONFIG_DIR
@@ -24,6 +27,7 @@ from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import EstimatorTelemetry, Event, Setpoint, schemas
 from youbot_hil.record.channel_writer import Recorder
 from youbot_hil.record.export import candump_line
+from youbot_hil.record.mcap_writer import McapWriter
 from youbot_hil.record.reader import Recording, RecordingFormatError
 from youbot_hil.record.record_options import RecordOptions
 from youbot_hil.record.recorder import status_key
@@ -379,3 +383,37 @@ def test_the_loop_takes_a_turn_per_pace_while_the_bus_talks_and_loses_nothing(tm
         assert [m.topic for m in Recording(tmp_path / "p.mcap").messages()].count(CAN_TOPIC) == bus.sent
     finally:
         session.close()
+
+
+# ---------------------------------------------------------------------------------------------------- McapWriter
+
+
+def _write_mcap(writer_class: type[Writer], messages: list[tuple[int, int, bytes, int, int]], chunk: int) -> bytes:
+    out = io.BytesIO()
+    w = writer_class(out, chunk_size=chunk, compression=CompressionType.LZ4)
+    w.start(profile="", library="test")
+    sid = w.register_schema("s", "jsonschema", b"{}")
+    channels = [w.register_channel(f"/t{i}", "json", sid) for i in range(3)]
+    for ch, log_ns, data, pub_ns, seq in messages:
+        w.add_message(channels[ch], log_ns, data, pub_ns, seq)
+    w.finish()
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("chunk", [200, 1 << 20], ids=["many-chunks", "one-chunk"])
+def test_the_recorders_mcap_writer_writes_the_very_bytes_of_mcaps_own(chunk: int) -> None:
+    # log times out of order (messages of several sources interleave), sequences, empty and long data
+    rng = random.Random(7)
+    messages = [
+        (
+            rng.randrange(3),
+            10**18 + rng.randrange(10**9),
+            rng.randbytes(rng.choice((0, 1, 8, 300))),
+            rng.randrange(2**63),
+            rng.randrange(2**32),
+        )
+        for _ in range(2000)
+    ]
+    ours = McapWriter(io.BytesIO(), chunk_size=chunk)
+    assert ours.fast, "the fast path is not in use with this mcap release: see record/mcap_writer.py"
+    assert _write_mcap(McapWriter, messages, chunk) == _write_mcap(Writer, messages, chunk)

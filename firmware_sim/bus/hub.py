@@ -42,6 +42,7 @@ from firmware_sim.bus.socketcand import (
     OK,
     STD_ID_MAX,
     parse_send,
+    parse_sends,
 )
 
 __all__ = ["HubStats", "SocketcandHub"]
@@ -512,6 +513,18 @@ class SocketcandHub:
 
     def _parse(self, client: _Client, buf: bytes) -> None:
         """Handle every complete ``< ... >`` message in ``buf``; keep an incomplete tail for later."""
+        if client.state != _NO_BUS and (frames := parse_sends(buf)) is not None:
+            # the common read, a client's burst of sends: on the bus under one hold of the lock
+            client.bad_run = False
+            client.inbuf = b""
+            with self._lock:
+                for arb_id, data in frames:
+                    self._dispatch_locked(arb_id, False, data, client)
+            return
+        self._parse_messages(client, buf)
+
+    def _parse_messages(self, client: _Client, buf: bytes) -> None:
+        """Message by message, each malformed one rejected with its reason."""
         n = len(buf)
         pos = 0
         find = buf.find

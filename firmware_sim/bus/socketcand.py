@@ -10,6 +10,7 @@ for every frame every participant sends.
 from __future__ import annotations
 
 import itertools
+import re
 from typing import Final
 
 STD_ID_MAX: Final = 0x7FF
@@ -57,3 +58,32 @@ def parse_send(tokens: list[bytes]) -> tuple[int, bool, bytes] | str:
     except KeyError:
         return "send: bad data byte"
     return arb_id, is_ext, data
+
+
+#: One ``send`` in the form the clients on this bus write it: a 3-digit (standard) ID, a 1-digit length and
+#: 2-digit data bytes each followed by a space (``< send 201 8 0f 00 e8 03 00 00 00 00 >``; with no data,
+#: ``< send 080 0  >``). A str pattern, over a read decoded as latin-1: ASCII classes only, so nothing
+#: outside ASCII ever matches, and the whitespace between messages is exactly what bytes.isspace accepts.
+_SEND: Final = re.compile(r"< send ([0-7][0-9A-Fa-f]{2}) ([0-8]) ((?:[0-9A-Fa-f]{2} )*) ?>")
+_SENDS_ONLY: Final = re.compile(r"(?:[ \t\n\r\x0b\x0c]*" + _SEND.pattern + r")+[ \t\n\r\x0b\x0c]*")
+
+
+def parse_sends(read: bytes) -> list[tuple[int, bytes]] | None:
+    """A read that is nothing but complete, well-formed standard-ID sends: its frames as (id, data), in order.
+
+    None for anything else (another command, an extended ID, 1-digit bytes, a message split across reads,
+    any error): the caller parses that message by message with :func:`parse_send`, which accepts whatever
+    this accepts, with the same result, and names the reason for what it rejects. Every cycle's write of
+    the master is this case: two regular-expression passes in C instead of a split, a table lookup per
+    token and a Python call per message (written by hand because it runs for every frame on the bus).
+    """
+    text = read.decode("latin-1")
+    if _SENDS_ONLY.fullmatch(text) is None:
+        return None
+    frames = []
+    for ident, length, data in _SEND.findall(text):
+        payload = bytes.fromhex(data)
+        if len(payload) != int(length):
+            return None
+        frames.append((int(ident, 16), payload))
+    return frames

@@ -73,7 +73,7 @@ class DriveNode(SlaveNode):
         self._cur = 0
         self.faults_raised: list[int] = []
         readers = self.store.readers
-        readers[(0x6041, 0)] = self.pds.statusword
+        readers[(0x6041, 0)] = self._statusword
         readers[(0x6064, 0)] = lambda: self._pos
         readers[(0x606C, 0)] = lambda: self._vel
         readers[(0x6078, 0)] = lambda: self._cur
@@ -88,7 +88,6 @@ class DriveNode(SlaveNode):
     def reset_application(self) -> None:
         """Reset node: power-on state of the drive."""
         self.pds = PowerDriveSystem()
-        self.store.readers[(0x6041, 0)] = self.pds.statusword
         self.target_ticks = 0
         self.mode = 0
         self._err_reg = 0
@@ -156,6 +155,10 @@ class DriveNode(SlaveNode):
         self._vel = 0 if self.stuck_encoder else _wrap32(round(vel * self.tpr))
         load = 1.0 + self.plant.payload_kg if self.is_arm else 1.0
         self._cur = min(32767, round(100 + 600 * load * abs(vel) / self.vmax))
+
+    def _statusword(self) -> int:
+        """The statusword of the power drive system of now (a reset of the node makes a new one)."""
+        return self.pds.statusword()
 
     def _error_register(self) -> int:
         return self._err_reg

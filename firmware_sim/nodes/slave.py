@@ -11,6 +11,8 @@ applied and TPDOs sampled at SYNC (transmission type 1-240), and emergency messa
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import structlog
@@ -58,6 +60,7 @@ class SlaveNode:
         self.alive = True
         self.rpdos: list[CompiledPdo] = []
         self.tpdos: list[CompiledPdo] = []
+        self._sync_tpdos: list[tuple[CompiledPdo, tuple[Callable[[], int], ...]]] = []
         self._rpdo_by_cob: dict[int, CompiledPdo] = {}
         self._rpdo_pending: dict[int, bytes] = {}
         self._sync_count = 0
@@ -172,6 +175,14 @@ class SlaveNode:
         self.rpdos = [p for n in range(4) if (p := compile_pdo(self.store, 0x1400 + n, 0x1600 + n, n + 1)) is not None]
         self.tpdos = [p for n in range(4) if (p := compile_pdo(self.store, 0x1800 + n, 0x1A00 + n, n + 1)) is not None]
         self._rpdo_by_cob = {p.cob_id: p for p in self.rpdos if p.valid and p.entries}
+        # the synchronous TPDOs with a getter per mapped object, resolved here and not per SYNC: a live
+        # process value's reader, else the stored value as SDO reads it (the readers are fixed at __init__)
+        readers, get = self.store.readers, self.store.get
+        self._sync_tpdos = [
+            (p, tuple(readers.get(k) or partial(get, *k) for k in p.entries))
+            for p in self.tpdos
+            if p.valid and p.entries and 1 <= p.trans_type <= 240
+        ]
 
     def rpdo_cob_ids(self) -> list[int]:
         """COB-IDs this node receives PDOs on."""
@@ -216,13 +227,9 @@ class SlaveNode:
                 self.apply_rpdo(self._rpdo_by_cob[cob], data)
             self._rpdo_pending.clear()
         self.sample(now)
-        readers = self.store.readers
-        for p in self.tpdos:
-            if p.valid and p.entries and 1 <= p.trans_type <= 240 and self._sync_count % p.trans_type == 0:
-                self._send(
-                    p.cob_id,
-                    p.fmt.pack(*[readers[k]() if k in readers else self.store.get(*k) for k in p.entries]),
-                )
+        for p, getters in self._sync_tpdos:
+            if self._sync_count % p.trans_type == 0:
+                self._send(p.cob_id, p.fmt.pack(*[g() for g in getters]))
 
     def sample(self, now: float) -> None:
         """Latch the process values the TPDOs will carry (subclasses)."""

@@ -15,6 +15,7 @@ RSS at start and end; and the message counts in the finished file's summary.
 
 from __future__ import annotations
 
+import io
 import json
 import statistics
 import tempfile
@@ -26,6 +27,7 @@ from typing import Any, Final
 import can
 import zenoh
 from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
 
 from youbot_hil.evaluation.topology import YOUBOT_HIL, Topology, free_port, wait_until
 from youbot_hil.infra import procfs
@@ -34,7 +36,10 @@ from youbot_hil.infra.clock import sleep_until
 from youbot_hil.infra.zenoh_session import ZenohConfig, json_encoding, open_session
 from youbot_hil.protocol.keys import Keys
 from youbot_hil.protocol.messages import EstimatorTelemetry, StateTelemetry, TimingTelemetry
+from youbot_hil.record.mcap_writer import McapWriter
 from youbot_hil.record.recorder import status_key
+from youbot_hil.record.schemas import can_frame_json
+from youbot_hil.record.sink import CHUNK_BYTES
 
 ROBOT: Final = "bench"
 ESTIMATOR_EVERY: Final = 10  #: the shipped config's decimations (configs/youbot.toml [telemetry])
@@ -253,6 +258,7 @@ def run(
         rss_growth_mb=(out["rss_mb_end"] or 0.0) - out["rss_mb_start"],
         file_matches_status=out["file_messages"] == out["status_messages"],
     )
+    out.update(writer_cost())
     out["goals"] = {
         f"lossless at {GOAL_RATIO:g}x nominal": out["ratio_to_nominal"] >= GOAL_RATIO,
         f"cpu under {GOAL_CPU_PCT:g} % at nominal": cpu < GOAL_CPU_PCT,
@@ -261,3 +267,30 @@ def run(
     }
     out["pass"] = all(out["goals"].values())
     return out
+
+
+def writer_cost(messages: int = 20_000, rounds: int = 5) -> dict[str, float]:
+    """The recorder's McapWriter against mcap's own Writer, in this process, on the same CAN frames.
+
+    CPU per message of ``add_message`` (chunked, LZ4, as the sink writes), the two alternated round by
+    round; the median of the rounds, and ours over the library's.
+    """
+    frames = [
+        can_frame_json(
+            can.Message(timestamp=1e9 + i / 6000, arbitration_id=FRAME_IDS[i % len(FRAME_IDS)], data=bytes(8))
+        )
+        for i in range(messages)
+    ]
+    per: dict[str, list[float]] = {"ours": [], "library": []}
+    for _ in range(rounds):
+        for name, cls in (("ours", McapWriter), ("library", Writer)):
+            w = cls(io.BytesIO(), chunk_size=CHUNK_BYTES, compression=CompressionType.LZ4)
+            w.start(profile="", library="bench")
+            cid = w.register_channel("/can", "json", w.register_schema("CanFrame", "jsonschema", b"{}"))
+            t0 = time.thread_time_ns()
+            for i, data in enumerate(frames):
+                w.add_message(cid, i, data, i)
+            per[name].append((time.thread_time_ns() - t0) / 1e3 / messages)
+            w.finish()
+    ours, library = statistics.median(per["ours"]), statistics.median(per["library"])
+    return {"writer_us_per_msg": ours, "writer_library_us_per_msg": library, "writer_ratio": ours / library}

@@ -14,6 +14,7 @@ from pathlib import Path
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
+from youbot_hil.record.mcap_writer import McapWriter
 from youbot_hil.record.reader import Progress, Recording
 
 
@@ -38,7 +39,7 @@ def recover(source: Path, output: Path, progress: Progress | None = None) -> Rec
     channels: dict[int, int] = {}
     messages = 0
     with open(output, "wb") as f:
-        writer = Writer(f, compression=CompressionType.LZ4)
+        writer: Writer = McapWriter(f, compression=CompressionType.LZ4)
         started = False
         for record in rec.records():
             if isinstance(record, Header):

@@ -23,6 +23,7 @@ from typing import Final, Protocol
 from mcap.writer import CompressionType, Writer
 
 from youbot_hil import __version__
+from youbot_hil.record.mcap_writer import McapWriter
 from youbot_hil.record.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING
 
 CHUNK_BYTES: Final = 1 << 20  #: a chunk also closes when it holds this much (uncompressed; mcap's default)
@@ -186,7 +187,7 @@ class McapSink:
         self._earlier += self.messages
         self.messages = self.flushed = 0
         self._opened_at = time.monotonic()
-        writer = Writer(f, chunk_size=self._chunk_bytes, compression=CompressionType.LZ4)
+        writer = McapWriter(f, chunk_size=self._chunk_bytes, compression=CompressionType.LZ4)
         try:
             writer.start(profile="", library=f"youbot-hil {__version__}")
             for name, data in self._metadata.items():
