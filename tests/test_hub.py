@@ -583,7 +583,7 @@ def test_the_fast_path_for_a_burst_of_sends_puts_on_the_bus_what_the_general_par
 def test_a_cycle_of_master_frames_takes_the_fast_path_and_anything_else_does_not() -> None:
     cycle = [frame(0x080), *(frame(0x200 + n, bytes([n, 0, 0xE8, 3, 0, 0, 0, 0])) for n in range(1, 10))]
     text = "".join(HubBusClient._line(m) for m in cycle).encode()
-    assert parse_sends(text) == [(m.arbitration_id, bytes(m.data)) for m in cycle]
+    assert parse_sends(text) == [(m.arbitration_id, False, bytes(m.data)) for m in cycle]
     assert parse_sends(text + b" \r\n") is not None
     for other in (text[:-1], text + b"< echo >", text + b"\xa0", b"< send 1ABCDEF0 1 ab >", b"< send 123 2 01 >"):
         assert parse_sends(other) is None, other

@@ -59,6 +59,7 @@ _NO_BUS: Final = 0
 _BCM: Final = 1
 _RAW: Final = 2
 
+_Frame = tuple[int, bool, bytes]  #: (id, extended, data)
 _READ: Final = selectors.EVENT_READ
 _WRITE: Final = selectors.EVENT_WRITE
 
@@ -288,25 +289,32 @@ class SocketcandHub:
 
     # ----------------------------------------------------------------- the bus
 
-    def _dispatch_locked(self, arb_id: int, is_ext: bool, data: bytes, source: _Client | HubBus) -> bool:
-        """Put one frame on the bus; the caller holds ``_lock``. True if a client got bytes to write."""
+    def _dispatch_locked(self, frames: Sequence[_Frame], source: _Client | HubBus) -> bool:
+        """Put frames on the bus one after another, at one instant (one timestamp: the hub has no bit
+        timing); the caller holds ``_lock``. True if a client got bytes to write.
+
+        A batch, not a frame: a TCP receiver's lines are formatted into one block and appended to its
+        buffer once (per frame, this was the emulator's costliest function), and the clock read once.
+        """
         ns = time.time_ns()
-        self._counts.frames += 1
+        self._counts.frames += len(frames)
         queued = False
         receivers = self._receivers
         if receivers:
             sec, rem = divmod(ns, 1_000_000_000)
-            line = (FRAME_EXT if is_ext else FRAME_STD) % (
-                arb_id,
-                sec,
-                rem // 1000,
-                binascii.hexlify(data).upper(),
+            usec = rem // 1000
+            hexlify = binascii.hexlify
+            block = b"".join(
+                [
+                    (FRAME_EXT if is_ext else FRAME_STD) % (arb_id, sec, usec, hexlify(data).upper())
+                    for arb_id, is_ext, data in frames
+                ]
             )
             limit = self._max_backlog
             for client in receivers:
                 if client is not source:
                     buf = client.outbuf
-                    buf += line
+                    buf += block
                     queued = True
                     if len(buf) > limit:
                         self._drop_locked(client, f"output backlog over {limit} bytes")
@@ -314,18 +322,20 @@ class SocketcandHub:
         # a message only for someone to receive it: the emulator is usually the one local participant, and
         # its own frames (most of the bus) need none
         if self._observers or (local and (len(local) > 1 or local[0] is not source)):
-            # positional (timestamp, id, extended, remote, error, channel, dlc, data): keyword parsing cost as
-            # much as the rest of python-can's constructor
-            msg = can.Message(ns / 1e9, arb_id, is_ext, False, False, None, None, data)
-            for bus in local:
-                if bus is not source:
-                    bus.deliver(msg)
-                    self._locals_pending = True
-            for observer in self._observers:
-                try:
-                    observer(msg)
-                except Exception:
-                    _log.exception("hub observer failed", observer=repr(observer))
+            t = ns / 1e9
+            for arb_id, is_ext, data in frames:
+                # positional (timestamp, id, extended, remote, error, channel, dlc, data): keyword parsing cost
+                # as much as the rest of python-can's constructor
+                msg = can.Message(t, arb_id, is_ext, False, False, None, None, data)
+                for bus in local:
+                    if bus is not source:
+                        bus.deliver(msg)
+                        self._locals_pending = True
+                for observer in self._observers:
+                    try:
+                        observer(msg)
+                    except Exception:
+                        _log.exception("hub observer failed", observer=repr(observer))
         return queued
 
     def _send_local(self, bus: HubBus, msgs: Sequence[can.Message]) -> None:
@@ -344,9 +354,7 @@ class SocketcandHub:
         with self._lock:
             if bus not in self._locals:
                 raise can.CanOperationError(f"hub participant {bus.channel_info!r} is detached")
-            queued = False
-            for arb_id, is_ext, data in frames:
-                queued |= self._dispatch_locked(arb_id, is_ext, data, bus)
+            queued = self._dispatch_locked(frames, bus)
             self._wake_locals_locked()
             rest = queued and (not self._flush_in_sender or self._write_locked())
             if rest or self._io_needed:  # frames left to write, or a dropped client to close
@@ -518,8 +526,7 @@ class SocketcandHub:
             client.bad_run = False
             client.inbuf = b""
             with self._lock:
-                for arb_id, data in frames:
-                    self._dispatch_locked(arb_id, False, data, client)
+                self._dispatch_locked(frames, client)
             return
         self._parse_messages(client, buf)
 
@@ -575,7 +582,7 @@ class SocketcandHub:
                 self._reject(client, frame, body)
                 return
             with self._lock:
-                self._dispatch_locked(*frame, client)
+                self._dispatch_locked((frame,), client)
         elif command == b"echo" and len(tokens) == 1:
             if client.state == _RAW:
                 with self._lock:

@@ -68,8 +68,8 @@ _SEND: Final = re.compile(r"< send ([0-7][0-9A-Fa-f]{2}) ([0-8]) ((?:[0-9A-Fa-f]
 _SENDS_ONLY: Final = re.compile(r"(?:[ \t\n\r\x0b\x0c]*" + _SEND.pattern + r")+[ \t\n\r\x0b\x0c]*")
 
 
-def parse_sends(read: bytes) -> list[tuple[int, bytes]] | None:
-    """A read that is nothing but complete, well-formed standard-ID sends: its frames as (id, data), in order.
+def parse_sends(read: bytes) -> list[tuple[int, bool, bytes]] | None:
+    """A read that is nothing but complete, well-formed standard-ID sends: its frames as (id, extended, data), in order.
 
     None for anything else (another command, an extended ID, 1-digit bytes, a message split across reads,
     any error): the caller parses that message by message with :func:`parse_send`, which accepts whatever
@@ -85,5 +85,5 @@ def parse_sends(read: bytes) -> list[tuple[int, bytes]] | None:
         payload = bytes.fromhex(data)
         if len(payload) != int(length):
             return None
-        frames.append((int(ident, 16), payload))
+        frames.append((int(ident, 16), False, payload))
     return frames
