@@ -268,6 +268,26 @@ def _bus_path(out: list[str], results: Path) -> None:
         out.append(f" With everything new (`after`): {goals}; on a machine shared with other work.\n")
 
 
+def _emulator_cycle(out: list[str], results: Path) -> None:
+    """The emulator's CPU per cycle in one process, through the hub and on a bare bus, warm and cold."""
+    r = _section(out, results, "emulator_cycle", "The emulator's cycle in process, through the hub and without")
+    if not r:
+        return
+    out.append(
+        "`benchmarks/emulator_cycle.py`: the emulator's `poll` per cycle (a SYNC and nine RPDOs in one write "
+        "from a scripted TCP master, a second client in the recorder's place), timed by the thread's CPU clock; "
+        f"median of {r['cycles']} cycles back to back (warm) and after a {r['asleep_ms']:g} ms sleep (cold, as at "
+        "200 Hz). *bare*: the same cycle on a bus that only counts (no transport), in the same run. Deterministic "
+        "enough to compare the emulator's code between two commits, which the stack's runs here are not.\n\n"
+    )
+    rows = [
+        {"mode": m, "hub": r[f"hub_{m}_us"], "bare": r[f"bare_{m}_us"], "ratio": r[f"hub_over_bare_{m}"]}
+        for m in ("warm", "cold")
+    ]
+    out.append(_table(rows, [("mode", "cycle"), ("hub", "through the hub (us)"), ("bare", "bare (us)"),
+                             ("ratio", "hub / bare")], 2))  # fmt: skip
+
+
 def _hostile(out: list[str], results: Path) -> None:
     """The hostile-sender runs, quiet and attacked, and their goals (issue 11)."""
     r = _section(out, results, "hostile", "A hostile sender against the active robot")
@@ -578,6 +598,7 @@ def generate(results: Path, docs: Path) -> Path:
     if r:
         out.append(_flat_table(r))
     _bus_path(out, results)
+    _emulator_cycle(out, results)
     r = _section(out, results, "zenoh", "Setpoint to bus, and telemetry loss (Zenoh)")
     if r:
         out.append(_table([r], ZENOH_COLS))

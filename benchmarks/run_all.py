@@ -25,7 +25,7 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from benchmarks import accuracy, alloc, bus_path, limits, report
+from benchmarks import accuracy, alloc, bus_path, emulator_cycle, limits, report
 from firmware_sim.evaluation import evaluate
 from youbot_hil.bench import hostile, loop_timing, scale, step, zenoh_latency
 from youbot_hil.bench import record as record_bench
@@ -112,6 +112,7 @@ def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
         ("record", lambda: record_bench.run(seconds=14.0 if quick else 60.0)),
         ("firmware_sim", lambda: _firmware_sim_bench(8.0 if quick else 30.0)),
         ("bus_path", lambda: bus_path.run(rounds=2 if quick else 3, seconds=6.0 if quick else 12.0)),
+        ("emulator_cycle", lambda: emulator_cycle.run(cycles=600 if quick else 3000)),
         ("scale", lambda: _scale(quick)),
         ("hostile", lambda: hostile.run(seconds=10.0 if quick else 60.0)),
     ]

@@ -10,7 +10,11 @@ import json
 import subprocess
 import sys
 
+import pytest
+
+from benchmarks import emulator_cycle
 from firmware_sim.bus.load import BusLoadMeter
+from firmware_sim.emulator import Emulator
 from youbot_hil.protocol.bus_time import frame_bits
 
 RATE = 100.0
@@ -61,3 +65,14 @@ def test_a_burst_counted_at_once_loads_the_bus_as_its_frames_one_by_one() -> Non
     loads = [(burst.load_pct(t), one.load_pct(t)) for t in (0.8, 1.1, 1.5, 2.0)]  # the window drops them in turn
     assert all(a == b for a, b in loads)
     assert loads[0][0] > loads[1][0] > loads[2][0] > loads[3][0] == 0.0
+
+
+def test_the_in_process_cycle_bench_times_answered_cycles_and_refuses_a_silent_emulator(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    for measure in (emulator_cycle.through_hub, emulator_cycle.bare):
+        assert measure(150, False) > 0.0  # every SYNC answered by its 20 TPDOs, else it raises
+    monkeypatch.setattr(Emulator, "_on_sync", lambda self, now: None)  # an emulator that never answers
+    for measure in (emulator_cycle.through_hub, emulator_cycle.bare):
+        with pytest.raises(RuntimeError, match="did not answer"):
+            measure(150, False)
