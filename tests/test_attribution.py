@@ -25,7 +25,7 @@ from youbot_hil.control.trajectory import Circle
 from youbot_hil.evaluation.offline import MemoryOutbound, QuietLog, ScriptInbound
 from youbot_hil.hardware.interface import DriveCommand, Feedback
 from youbot_hil.infra.clock import SystemClock
-from youbot_hil.manager.attribution import Attribution, GcTimer, RunQueue
+from youbot_hil.manager.attribution import Attribution, GcTimer, SchedStat
 from youbot_hil.manager.collector import Collector
 from youbot_hil.manager.loop import ControlLoop
 from youbot_hil.manager.settings import LoopConfig
@@ -42,20 +42,44 @@ def test_the_rule_names_the_largest_share() -> None:
     assert a.explain(0.001, wake=0.0, t_feedback=0.004, end=0.0045) == "feedback_late"
     # woke 50 ms late with nothing of ours in the window: the platform
     assert a.explain(0.050, wake=0.0, t_feedback=0.0, end=0.0) == "platform"
-    rq = _RunQueueAt()
-    a.rq = rq  # type: ignore[assignment]
+    sched = _SchedAt()
+    a.sched = sched  # type: ignore[assignment]
     a.ended()
     a.woke()
-    rq.at = 0.010  # 10 ms waiting for the CPU within 29 ms of work: the work alone was 16.5 ms too long
+    a.fed()
+    sched.at = (0.0, 0.010, 1)  # 10 ms waiting for the CPU within 29 ms of work: the work alone was 16.5 ms too long
     assert a.explain(0.015, wake=0.0, t_feedback=0.001, end=0.030) == "own_work"
-    rq.at = 0.020  # 20 ms waiting: the work alone (6.5 ms over) would not have made it 15 ms late
+    sched.at = (0.0, 0.020, 1)  # 20 ms waiting: the work alone (6.5 ms over) would not have made it 15 ms late
     assert a.explain(0.015, wake=0.0, t_feedback=0.001, end=0.030) == "cpu_wait"
 
 
-class _RunQueueAt:
-    at = 0.0
+def test_time_a_vm_host_takes_while_the_loop_works_is_not_its_own_work() -> None:
+    a = Attribution(LoopConfig(), PERIOD)
+    sched = _SchedAt()
+    a.sched = sched  # type: ignore[assignment]
+    a.ended()
+    a.woke()
+    a.fed()
+    # 9 ms of wall time after the feedback, 1 ms of it on the CPU, never off it (no new timeslice): the
+    # vCPU was taken away (steal time is not the thread's CPU time): the platform's
+    sched.at = (0.001, 0.0, 0)
+    assert a.explain(0.005, wake=0.0, t_feedback=0.001, end=0.010) == "platform"
+    # the same, but the thread blocked and came back (a new timeslice): another of its threads held the
+    # GIL, say; the time stays its own work
+    sched.at = (0.001, 0.0, 1)
+    assert a.explain(0.005, wake=0.0, t_feedback=0.001, end=0.010) == "own_work"
+    # 8 ms on the CPU without leaving it: its own work
+    sched.at = (0.008, 0.0, 0)
+    assert a.explain(0.005, wake=0.0, t_feedback=0.001, end=0.010) == "own_work"
 
-    def wait_s(self) -> float:
+
+class _SchedAt:
+    """A SchedStat that reports what the test sets: (on the CPU s, in the run queue s, timeslices)."""
+
+    available = True
+    at: tuple[float, float, int] = (0.0, 0.0, 0)
+
+    def sample(self) -> tuple[float, float, int]:
         return self.at
 
 
@@ -84,9 +108,10 @@ def test_gc_time_is_counted_unless_the_loop_collects_in_its_own_slack() -> None:
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/thread-self/schedstat"), reason="no schedstat in this kernel")
-def test_run_queue_delay_is_the_calling_threads() -> None:
-    """Pinned to one CPU with a busy process beside it, this thread waits in the run queue."""
-    rq = RunQueue()
+def test_the_scheduler_counters_are_the_calling_threads() -> None:
+    """Pinned to one CPU with a busy process beside it, this thread waits in the run queue and is put back
+    on the CPU again and again; asleep, it is off the CPU and comes back once."""
+    sched = SchedStat()
     mask = os.sched_getaffinity(0)
     cpu = min(mask)
     busy = subprocess.Popen(
@@ -96,16 +121,25 @@ def test_run_queue_delay_is_the_calling_threads() -> None:
     try:
         os.sched_setaffinity(0, {cpu})
         time.sleep(0.2)  # the busy process is spinning
-        before = rq.wait_s()
+        on0, wait0, slices0 = sched.sample()
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
             pass
-        waited = rq.wait_s() - before
+        on1, wait1, slices1 = sched.sample()
     finally:
         os.sched_setaffinity(0, mask)
         busy.wait(10)
-        rq.close()
-    assert waited > 0.05, waited  # sharing one CPU with a spinning process for 0.5 s: about half of it
+    try:
+        asleep0 = sched.sample()
+        time.sleep(0.1)
+        asleep1 = sched.sample()
+    finally:
+        sched.close()
+    # sharing one CPU with a spinning process for 0.5 s: about half of it waiting, half of it running
+    assert wait1 - wait0 > 0.05, wait1 - wait0
+    assert 0.05 < on1 - on0 < 0.5, on1 - on0
+    assert slices1 > slices0
+    assert asleep1[0] - asleep0[0] < 0.01 and asleep1[2] > asleep0[2]  # 0.1 s asleep: off the CPU, then back
 
 
 class Faulty(SimulatedYoubot):

@@ -10,6 +10,12 @@ its feedback) that alone accounts for the whole lateness, else the CPU wait if i
 the largest share; what none of them explains went where the process cannot see: the platform
 (a stall of the VM or the host), which a benchmark confirms with its floor process late in the
 same window.
+
+Own work is the work's wall time less its run-queue delay, unless the thread never left its CPU
+during it (schedstat's timeslice count did not move): then it is the thread's time on the CPU,
+which with the kernel's steal-time accounting leaves out what a VM's host took from the vCPU
+(the rest goes to the platform). A thread that blocked (on the GIL held by another of the
+process's threads, say) keeps that time as its own work.
 """
 
 from __future__ import annotations
@@ -55,21 +61,25 @@ class GcTimer:
             gc.callbacks.remove(self._callback)
 
 
-class RunQueue:
-    """The calling thread's total run-queue delay (s), from /proc/thread-self/schedstat; 0 where the
-    kernel has no schedstat. Opened once, read with one pread per sample (a few microseconds)."""
+class SchedStat:
+    """The calling thread's scheduler counters, from /proc/thread-self/schedstat: seconds on the CPU,
+    seconds runnable in the run queue, and timeslices (times it was put on a CPU: after it blocked
+    or was preempted). ``available`` is False where the kernel has no schedstat (then zeros).
+    Opened once, read with one pread per sample (a few microseconds)."""
 
     def __init__(self) -> None:
         try:
             self._fd: int | None = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
         except OSError:
             self._fd = None
+        self.available = self._fd is not None
 
-    def wait_s(self) -> float:
-        """Run-queue delay of the thread that opened it, so far."""
+    def sample(self) -> tuple[float, float, int]:
+        """(on the CPU s, in the run queue s, timeslices) of the thread that opened it, so far."""
         if self._fd is None:
-            return 0.0
-        return int(os.pread(self._fd, 96, 0).split()[1]) * 1e-9
+            return 0.0, 0.0, 0
+        on, wait, slices = os.pread(self._fd, 96, 0).split()[:3]
+        return int(on) * 1e-9, int(wait) * 1e-9, int(slices)
 
     def close(self) -> None:
         """Close the file."""
@@ -86,35 +96,47 @@ class Attribution:
         self.feedback_budget_s = 0.5 * cfg.feedback_timeout * period
         self.work_budget_s = cfg.work_budget * period
         self.gc = GcTimer()
-        self.rq: RunQueue | None = None
-        self._rq_end = self._gc_end = self._rq_wake = self._gc_wake = 0.0
+        self.sched: SchedStat | None = None
+        self._gc_end = self._gc_wake = 0.0
+        self._end = self._wake = self._fed = (0.0, 0.0, 0)
 
     def start(self) -> None:
         """In the loop's thread, before its first cycle."""
         self.gc.start()
-        self.rq = RunQueue()
+        self.sched = SchedStat()
         self.ended()
+
+    def _sample(self) -> tuple[float, float, int]:
+        return self.sched.sample() if self.sched else (0.0, 0.0, 0)
 
     def woke(self) -> None:
         """The cycle woke."""
-        self._rq_wake = self.rq.wait_s() if self.rq else 0.0
+        self._wake = self._fed = self._sample()
         self._gc_wake = self.gc.total_s
+
+    def fed(self) -> None:
+        """The cycle's feedback is in: its own work starts."""
+        self._fed = self._sample()
 
     def ended(self) -> None:
         """The cycle is done (what comes next is the slack)."""
-        self._rq_end = self.rq.wait_s() if self.rq else 0.0
+        self._end = self._sample()
         self._gc_end = self.gc.total_s
 
     def explain(self, excess_s: float, wake: float, t_feedback: float, end: float) -> Cause:
         """The cause of excess_s past a deadline in the cycle that woke at wake, had its feedback at
-        t_feedback (= wake without a read) and ended at end; call before ``ended``."""
-        rq_now = self.rq.wait_s() if self.rq else 0.0
-        rq_work, gc_work = rq_now - self._rq_wake, self.gc.total_s - self._gc_wake
+        t_feedback (= wake without a read; ``fed`` called then) and ended at end; call before ``ended``."""
+        on, rq_now, slices = self._sample()
+        on_fed, rq_fed, slices_fed = self._fed
+        gc_work = self.gc.total_s - self._gc_wake
+        work = end - t_feedback - (rq_now - rq_fed)  # the work's wall time but its run-queue delay
+        if self.sched is not None and self.sched.available and slices == slices_fed:
+            work = on - on_fed  # it never left the CPU: its CPU time (a host's steal is not in it)
         share: dict[Cause, float] = {
-            "cpu_wait": rq_now - self._rq_end,  # since the last cycle ended: late wake-up and work
+            "cpu_wait": rq_now - self._end[1],  # since the last cycle ended: late wake-up and work
             "gc": self.gc.total_s - self._gc_end,
             "feedback_late": max(0.0, t_feedback - wake - self.feedback_budget_s),
-            "own_work": max(0.0, end - t_feedback - rq_work - gc_work - self.work_budget_s),
+            "own_work": max(0.0, work - gc_work - self.work_budget_s),
         }
         share["platform"] = excess_s - sum(share.values())
         for cause in SUFFICIENT:
@@ -125,5 +147,5 @@ class Attribution:
     def close(self) -> None:
         """Stop measuring."""
         self.gc.close()
-        if self.rq is not None:
-            self.rq.close()
+        if self.sched is not None:
+            self.sched.close()

@@ -153,6 +153,7 @@ class ControlLoop:
             except HardwareError as f:
                 self._bus_fault(f)
             now = t_feedback = self._t_feedback = clock.monotonic()
+            self.attribution.fed()
             latency_us = self.hw.feedback.latency_s * 1e6
             self._apply(self.inputs.poll(now, self.lifecycle.state, self.tracker.phase == "tracking"), now)
             if self.lifecycle.state in SYNC_STATES and self._bus_ok:
