@@ -18,7 +18,6 @@ import argparse
 import json
 import socket
 import statistics
-import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -29,9 +28,10 @@ import can
 from firmware_sim.bus.hub import SocketcandHub
 from firmware_sim.config import load_emulator_config
 from firmware_sim.emulator import Emulator
+from firmware_sim.evaluation.bench import MODE_9_REQUEST, cycle_rpdos
 from youbot_hil.infra.hubcan import HubBus
-from youbot_hil.protocol.canopen import NMT_COB, RPDO_BASE, SDO_RX_BASE, SYNC_COB, NmtCommand
-from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, WHEEL_NODE_IDS
+from youbot_hil.protocol.canopen import NMT_COB, SDO_RX_BASE, SYNC_COB, NmtCommand
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS
 
 PERIOD_S = 0.005
 ASLEEP_S = 0.004  #: before each cold cycle: most of a 200 Hz period
@@ -64,19 +64,14 @@ class SimTime:
 
 
 def _setup_frames() -> list[can.Message]:
-    """Mode 9 by SDO to every drive, then NMT start all (as the daemon's bring-up, shortened)."""
-    sdo = [_msg(SDO_RX_BASE + nid, struct.pack("<BHBb3x", 0x2F, 0x6060, 0, 9)) for nid in DRIVE_NODE_IDS]
+    """What firmware-sim bench's driver sends before its cycles: mode 9 to every drive, NMT start all."""
+    sdo = [_msg(SDO_RX_BASE + nid, MODE_9_REQUEST) for nid in DRIVE_NODE_IDS]
     return [*sdo, _msg(NMT_COB, bytes([NmtCommand.START, 0]))]
 
 
 def _cycle_frames(k: int) -> list[can.Message]:
-    """Cycle k's RPDOs (shutdown, switch on, then enable operation) and its SYNC."""
-    cw = 0x06 if k < 10 else 0x07 if k < 20 else 0x0F
-    rpdos = [
-        _msg(RPDO_BASE[0] + nid, struct.pack("<Hi", cw, 20_000 if nid in WHEEL_NODE_IDS else 3_000))
-        for nid in DRIVE_NODE_IDS
-    ]
-    return [*rpdos, _msg(SYNC_COB)]
+    """Cycle k's RPDOs, as firmware-sim bench's driver sends them, and its SYNC."""
+    return [*(_msg(cob, data) for cob, data in cycle_rpdos(k)), _msg(SYNC_COB)]
 
 
 def _msg(cob: int, data: bytes = b"") -> can.Message:

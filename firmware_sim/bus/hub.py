@@ -41,6 +41,7 @@ from firmware_sim.bus.socketcand import (
     MAX_MESSAGE,
     OK,
     STD_ID_MAX,
+    Frame,
     parse_send,
     parse_sends,
 )
@@ -59,7 +60,6 @@ _NO_BUS: Final = 0
 _BCM: Final = 1
 _RAW: Final = 2
 
-_Frame = tuple[int, bool, bytes]  #: (id, extended, data)
 _READ: Final = selectors.EVENT_READ
 _WRITE: Final = selectors.EVENT_WRITE
 
@@ -289,7 +289,7 @@ class SocketcandHub:
 
     # ----------------------------------------------------------------- the bus
 
-    def _dispatch_locked(self, frames: Sequence[_Frame], source: _Client | HubBus) -> bool:
+    def _dispatch_locked(self, frames: Sequence[Frame], source: _Client | HubBus) -> bool:
         """Put frames on the bus one after another, at one instant (one timestamp: the hub has no bit
         timing); the caller holds ``_lock``. True if a client got bytes to write.
 

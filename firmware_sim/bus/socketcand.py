@@ -19,6 +19,8 @@ MAX_DATA: Final = 8
 #: Longest ``< ... >`` message accepted from a client; the longest valid one is about 45 bytes.
 MAX_MESSAGE: Final = 512
 
+Frame = tuple[int, bool, bytes]  #: (id, extended, data)
+
 HEX_DIGITS: Final = b"0123456789abcdefABCDEF"
 #: Every 1- or 2-digit hex token, in any letter case, to its value: parses and validates in one lookup.
 BYTE_TOKENS: Final[dict[bytes, int]] = {
@@ -33,7 +35,7 @@ OK: Final = b"< ok >"
 ECHO: Final = b"< echo >"
 
 
-def parse_send(tokens: list[bytes]) -> tuple[int, bool, bytes] | str:
+def parse_send(tokens: list[bytes]) -> Frame | str:
     """``send ID LEN B0 B1 ...`` to (id, extended, data), or the reason it is malformed.
 
     A 3-digit ID is standard and any other length extended, as python-can's client reads frames (real
@@ -68,7 +70,7 @@ _SEND: Final = re.compile(r"< send ([0-7][0-9A-Fa-f]{2}) ([0-8]) ((?:[0-9A-Fa-f]
 _SENDS_ONLY: Final = re.compile(r"(?:[ \t\n\r\x0b\x0c]*" + _SEND.pattern + r")+[ \t\n\r\x0b\x0c]*")
 
 
-def parse_sends(read: bytes) -> list[tuple[int, bool, bytes]] | None:
+def parse_sends(read: bytes) -> list[Frame] | None:
     """A read that is nothing but complete, well-formed standard-ID sends: its frames as (id, extended, data), in order.
 
     None for anything else (another command, an extended ID, 1-digit bytes, a message split across reads,

@@ -61,6 +61,14 @@ TPDO_COBS = frozenset(TPDO_BASE[i] + n for n in NODE_ORDER for i in (0, 1))
 TPDOS_PER_SYNC = len(TPDO_COBS)  # 20: two per drive, two from the pose sensor
 READY_TIMEOUT_S = 30.0
 WHEEL_TICKS_PER_S = 16_000  # about 1 rad/s at a wheel: the base turns its wheels during the run
+MODE_9_REQUEST = struct.pack("<BHBb3x", 0x2F, 0x6060, 0, 9)  #: SDO expedited download: 0x6060 = 9
+
+
+def cycle_rpdos(k: int) -> list[tuple[int, bytes]]:
+    """Cycle k's RPDO of every drive (COB-ID, data): shutdown for 10 cycles, then enable operation; the
+    wheels turn."""
+    cw = 0x06 if k < 10 else 0x0F
+    return [(RPDO_BASE[0] + nid, struct.pack("<Hi", cw, WHEEL_TICKS_PER_S if nid <= 4 else 0)) for nid in DRIVES]
 
 
 # ---------------------------------------------------------------------- helpers
@@ -261,7 +269,7 @@ class Driver:
     def setup(self) -> None:
         """Mode 9 by SDO (expedited download of 0x6060) to each drive, then NMT start all."""
         for nid in DRIVES:
-            reply = self._sdo(nid, struct.pack("<BHBb3x", 0x2F, 0x6060, 0, 9))
+            reply = self._sdo(nid, MODE_9_REQUEST)
             if reply[0] != 0x60:
                 raise RuntimeError(f"node {nid}: mode 9 refused: {reply.hex()}")
         self._send(NMT_COB, bytes([NmtCommand.START, 0]))
@@ -271,9 +279,8 @@ class Driver:
         self._sdo(1, struct.pack("<BHB4x", 0x40, 0x1000, 0))
 
     def _rpdos(self, k: int) -> None:
-        cw = 0x06 if k < 10 else 0x0F  # shutdown, then enable operation
-        for nid in DRIVES:
-            self._send(RPDO_BASE[0] + nid, struct.pack("<Hi", cw, WHEEL_TICKS_PER_S if nid <= 4 else 0))
+        for cob, data in cycle_rpdos(k):
+            self._send(cob, data)
 
     def run(self, cycles: int, on_cycle: dict[int, Any] | None = None, k0: int = 0) -> DriverResult:
         """cycles cycles; on_cycle[k] is called just before cycle k's SYNC (the window marks).

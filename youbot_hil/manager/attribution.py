@@ -72,7 +72,11 @@ class SchedStat:
             self._fd: int | None = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
         except OSError:
             self._fd = None
-        self.available = self._fd is not None
+
+    @property
+    def available(self) -> bool:
+        """Whether the kernel gives the counters (and the file is open)."""
+        return self._fd is not None
 
     def sample(self) -> tuple[float, float, int]:
         """(on the CPU s, in the run queue s, timeslices) of the thread that opened it, so far."""
@@ -98,7 +102,7 @@ class Attribution:
         self.gc = GcTimer()
         self.sched: SchedStat | None = None
         self._gc_end = self._gc_wake = 0.0
-        self._end = self._wake = self._fed = (0.0, 0.0, 0)
+        self._end = self._fed = (0.0, 0.0, 0)
 
     def start(self) -> None:
         """In the loop's thread, before its first cycle."""
@@ -111,16 +115,15 @@ class Attribution:
 
     def woke(self) -> None:
         """The cycle woke."""
-        self._wake = self._fed = self._sample()
         self._gc_wake = self.gc.total_s
 
     def fed(self) -> None:
-        """The cycle's feedback is in: its own work starts."""
+        """The cycle's feedback is in: its own work starts (without a read, it counts from the last end)."""
         self._fed = self._sample()
 
     def ended(self) -> None:
         """The cycle is done (what comes next is the slack)."""
-        self._end = self._sample()
+        self._end = self._fed = self._sample()
         self._gc_end = self.gc.total_s
 
     def explain(self, excess_s: float, wake: float, t_feedback: float, end: float) -> Cause:
@@ -130,7 +133,7 @@ class Attribution:
         on_fed, rq_fed, slices_fed = self._fed
         gc_work = self.gc.total_s - self._gc_wake
         work = end - t_feedback - (rq_now - rq_fed)  # the work's wall time but its run-queue delay
-        if self.sched is not None and self.sched.available and slices == slices_fed:
+        if slices == slices_fed and self.sched is not None and self.sched.available:
             work = on - on_fed  # it never left the CPU: its CPU time (a host's steal is not in it)
         share: dict[Cause, float] = {
             "cpu_wait": rq_now - self._end[1],  # since the last cycle ended: late wake-up and work
