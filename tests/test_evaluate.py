@@ -44,7 +44,7 @@ def _row(rows: list[dict[str, object]], controller: str, window: str) -> dict[st
 
 
 def test_the_rows_have_exactly_the_fields(link_step_rows: list[dict[str, object]]) -> None:
-    assert len(link_step_rows) == 2 * 3  # two controllers, three windows
+    assert len(link_step_rows) == 2 * 4  # two controllers, four windows (after_change twice: own and paired)
     for r in link_step_rows:
         assert tuple(r) == ev.FIELDS
         assert r["mode"] == "feedforward" and r["scenario"] == "link_step"
@@ -102,6 +102,33 @@ def test_the_broyden_gate_refuses_a_glitch_and_takes_a_change() -> None:
         b.update(w, J2 @ w)
     assert b.rejected == b.params.nis_persist  # the glitch and the change's first nis_persist - 1 samples
     assert not np.array_equal(b.J, before)
+
+
+def test_in_the_paired_window_frozen_does_worse_than_the_true_oracle(
+    link_step_rows: list[dict[str, object]],
+) -> None:
+    frozen = _row(link_step_rows, "frozen", "after_change_paired")
+    oracle = _row(link_step_rows, "oracle_true", "after_change_paired")
+    assert isinstance(frozen["rms_mm"], float) and isinstance(oracle["rms_mm"], float)
+    assert frozen["rms_mm"] > 1.1 * oracle["rms_mm"]
+    # frozen at the STKF's J_hat of 1 s before the change: right before it, 10 % off after it
+    assert isinstance(frozen["j_excited_error"], float) and frozen["j_excited_error"] > 0.004
+
+
+def test_a_hand_over_keeps_the_estimate_and_changes_the_variant() -> None:
+    ctrl = TaskSpaceController(ControllerParams(name="stkf"), 0.005)
+    J = np.arange(24.0).reshape(3, 8) / 24.0
+    ctrl.estimator.reset(J)
+    stkf = ctrl.estimator
+    ctrl.hand_over(ControllerParams(name="fixed_gains"))
+    assert ctrl.estimator is stkf and ctrl.gains.name == "fixed" and ctrl.name == "fixed_gains"  # STKF kept
+    ctrl.hand_over(ControllerParams(name="frozen"))
+    assert isinstance(ctrl.estimator, Frozen) and np.array_equal(ctrl.estimator.J, J) and ctrl.gains.name == "fren"
+    ctrl.hand_over(ControllerParams(name="broyden"))
+    assert isinstance(ctrl.estimator, Broyden) and np.array_equal(ctrl.estimator.J, J)
+    truth = np.ones((3, 8))
+    ctrl.hand_over(ControllerParams(name="oracle_true"), lambda: truth)
+    assert np.array_equal(ctrl.estimator.J, truth)  # the oracle knows: it takes no estimate over
 
 
 def test_frozen_never_moves_its_estimate() -> None:

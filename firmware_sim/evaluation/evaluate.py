@@ -8,7 +8,13 @@ from each run three windows:
 
 - ``transient``: the first 5 s after the setpoint was taken (its approach and the circle's start);
 - ``steady``: the last lap;
-- ``after_change``: the 5 s from the change on (scenarios with a change only).
+- ``after_change``: the 5 s from the change on (scenarios with a change only);
+- ``after_change_paired``: the same 5 s, every controller from one state: the run is the STKF's
+  until HANDOVER_LEAD_S before the change, then the controller takes over (from the STKF's J_hat,
+  ``TaskSpaceController.hand_over``). In ``after_change`` each controller meets the change where its
+  own history has brought the redundant robot (its arm's pose, so the size and direction of a
+  link or payload jump, and the direction-dependent FREN gains); here all meet the same change.
+  The STKF's row is its ``after_change`` (its run is the common one).
 
 The change comes at CHANGE_AT_S (10 s) along the circle; runs are the paper's 2 laps in 40 s
 (laps_10: 10 laps in 200 s, the same speed). ``quick`` runs 1.5 laps in 30 s (steady: the last
@@ -74,7 +80,8 @@ SCENARIOS = (
     "laps_10",
 )
 CHANGES = ("link_step", "link_ramp", "payload", "wheel_slip", "trajectory_change")
-WINDOWS = ("transient", "steady", "after_change")
+WINDOWS = ("transient", "steady", "after_change", "after_change_paired")
+AFTER = ("after_change", "after_change_paired")  #: the windows from the change on
 FIELDS = (
     "controller",
     "mode",
@@ -92,6 +99,7 @@ FIELDS = (
 CHANGE_AT_S = 10.0  #: time along the circle of every scenario's change
 WINDOW_S = 5.0  #: length of the transient and after-change windows
 RAMP_S = 5.0  #: link_ramp: +10 % over this long
+HANDOVER_LEAD_S = 1.0  #: after_change_paired: the controller takes over the STKF's run this long before the change
 MOVING_RMS_S = 0.5  #: recovery: the moving RMS's window
 RECOVERY_BAND = 1.2  #: recovery: back within this factor of the pre-change value
 LINK_CHANGE = 1.1
@@ -110,6 +118,7 @@ class Job:
     scenario: str
     seed: int
     quick: bool = False  #: 1.5 laps (30 s) instead of 2 (40 s), steady = the last half lap; laps_10 unchanged
+    handover: bool = False  #: the STKF's run until HANDOVER_LEAD_S before the change, then this controller's
 
 
 @dataclass
@@ -149,18 +158,21 @@ def run_job(job: Job) -> dict[str, Any]:
     circle = Circle(radius=0.5, height=0.55, laps=laps, duration=duration)
     plant_params, ctrl = _perturbed(job, PAYLOAD if job.scenario == "payload" else PlantParams())
     noise = {"noise_0.1mm": 1e-4, "noise_0.5mm": 5e-4}.get(job.scenario, 0.0)
-    cfg = daemon_config(ctrl, 200.0)
+    cfg = daemon_config(ctrl.model_copy(update={"name": "stkf"}) if job.handover else ctrl, 200.0)
     clock = offline.SimClock()
     plant = Plant(plant_params, YoubotKinematics())
     hw = SimulatedYoubot(plant, clock, cfg.period, noise, 1e-5, job.seed)
     truth = {"oracle_nominal": hw.nominal_jacobian, "oracle_true": hw.true_jacobian}.get(job.controller)
     nominal = ArmGeometry()
     tr = _Trace([], [], [], [], [], [], [])
-    state = {"changed": False, "scale": 1.0}
+    state = {"changed": False, "scale": 1.0, "handed_over": not job.handover}
 
     def hook(loop: ControlLoop, t: float | None) -> None:
         if t is None:
             return
+        if not state["handed_over"] and t >= CHANGE_AT_S - HANDOVER_LEAD_S:
+            loop.controller.hand_over(ctrl, truth)
+            state["handed_over"] = True
         s = job.scenario
         if s == "link_ramp" and t >= CHANGE_AT_S:
             scale = 1.0 + (LINK_CHANGE - 1.0) * min(1.0, (t - CHANGE_AT_S) / RAMP_S)
@@ -202,12 +214,20 @@ def run_job(job: Job) -> dict[str, Any]:
     faults = [e["reason"] for e in res.events if e["kind"] == "fault"]
     t = np.array(tr.t)
     err = np.array(tr.err)
-    windows: dict[str, tuple[float, float]] = {
-        "transient": (float(t[0]) if t.size else 0.0, (float(t[0]) if t.size else 0.0) + WINDOW_S),
-        "steady": (duration - 10.0, duration) if job.quick and job.scenario != "laps_10" else last_lap(duration, laps),
-    }
+    windows: dict[str, tuple[float, float]] = {}
+    if not job.handover:
+        t0 = float(t[0]) if t.size else 0.0
+        windows["transient"] = (t0, t0 + WINDOW_S)
+        quick_steady = job.quick and job.scenario != "laps_10"
+        windows["steady"] = (duration - 10.0, duration) if quick_steady else last_lap(duration, laps)
+    after = (CHANGE_AT_S, CHANGE_AT_S + WINDOW_S)
     if job.scenario in CHANGES:
-        windows["after_change"] = (CHANGE_AT_S, CHANGE_AT_S + WINDOW_S)
+        if job.handover:
+            windows["after_change_paired"] = after
+        else:
+            windows["after_change"] = after
+            if job.controller == "stkf":  # the paired runs' common history is this run
+                windows["after_change_paired"] = after
     change_end = CHANGE_AT_S + (RAMP_S if job.scenario == "link_ramp" else 0.0)
     out: dict[str, Any] = {"job": job, "faults": faults, "wall_s": res.wall_s, "windows": {}}
     out["cpu_s"] = time.process_time() - cpu0
@@ -222,7 +242,7 @@ def run_job(job: Job) -> dict[str, Any]:
         out["windows"][name] = {
             "rms_mm": float(np.sqrt(np.mean(e * e)) * 1e3),
             "max_mm": float(e.max() * 1e3),
-            "recovery_s": recovery_time(t, err, CHANGE_AT_S, change_end) if name == "after_change" else None,
+            "recovery_s": recovery_time(t, err, CHANGE_AT_S, change_end) if name in AFTER else None,
             "lambda_active_pct": float(np.mean(np.array(tr.lam)[m] > 1.0) * 100.0),
             "nis_median": float(np.median(nis[np.isfinite(nis)])) if np.isfinite(nis).any() else None,
             "j_excited_error": float(np.mean(jexc[np.isfinite(jexc)])) if np.isfinite(jexc).any() else None,
@@ -276,6 +296,15 @@ def jobs(
 ) -> list[Job]:
     """Every run, longest first (so that two workers finish together)."""
     out = [Job(c, m, s, seed, quick) for s in scenarios for c in controllers for m in modes for seed in range(seeds)]
+    out += [
+        Job(c, m, s, seed, quick, handover=True)
+        for s in scenarios
+        if s in CHANGES
+        for c in controllers
+        if c != "stkf"
+        for m in modes
+        for seed in range(seeds)
+    ]
     out.sort(key=lambda j: j.scenario != "laps_10")
     return out
 
@@ -295,7 +324,8 @@ def run_all(todo: Sequence[Job], workers: int | None = None, progress: bool = Fa
             if progress:
                 j = r["job"]
                 print(
-                    f"{len(out)}/{len(todo)} {j.controller} {j.mode} {j.scenario} seed {j.seed}: "
+                    f"{len(out)}/{len(todo)} {j.controller}{' (paired)' if j.handover else ''} {j.mode} {j.scenario} "
+                    f"seed {j.seed}: "
                     f"{r['cpu_s']:.1f} s CPU{' FAULT ' + '; '.join(r['faults']) if r['faults'] else ''}",
                     file=sys.stderr,
                     flush=True,
@@ -319,22 +349,23 @@ def aggregate(results: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], 
     rows, extras = [], []
     order = {n: i for i, n in enumerate(CONTROLLERS + MODES + SCENARIOS + WINDOWS)}
     for (c, m, s), runs in sorted(groups.items(), key=lambda kv: [order[k] for k in kv[0]]):
+        own = [r for r in runs if not r["job"].handover]
         for w in WINDOWS:
-            if w == "after_change" and s not in CHANGES:
+            if w in AFTER and s not in CHANGES:
                 continue
-            got = [r["windows"].get(w) for r in runs]
+            got = [r["windows"][w] for r in runs if w in r["windows"]]
             ok = [g for g in got if g is not None]
             rms = [g["rms_mm"] for g in ok]
             row: dict[str, Any] = {"controller": c, "mode": m, "scenario": s, "window": w}
             row["rms_mm"] = float(statistics.fmean(rms)) if rms else None
             row["rms_mm_sd"] = float(statistics.stdev(rms)) if len(rms) > 1 else 0.0 if rms else None
             row["max_mm"] = float(statistics.fmean(g["max_mm"] for g in ok)) if ok else None
-            row["recovery_s"] = _mean(g["recovery_s"] for g in ok) if w == "after_change" and ok else None
+            row["recovery_s"] = _mean(g["recovery_s"] for g in ok) if w in AFTER and ok else None
             row["lambda_active_pct"] = float(statistics.fmean(g["lambda_active_pct"] for g in ok)) if ok else None
             row["nis_median"] = _mean(g["nis_median"] for g in ok) if ok else None
             row["j_excited_error"] = _mean(g["j_excited_error"] for g in ok) if ok else None
             rows.append(row)
-            recovered = sum(1 for g in ok if g["recovery_s"] is not None) if w == "after_change" else None
+            recovered = sum(1 for g in ok if g["recovery_s"] is not None) if w in AFTER else None
             extras.append(
                 {
                     "controller": c,
@@ -345,7 +376,7 @@ def aggregate(results: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], 
                     "seeds": len(ok),
                     "failed_runs": len(got) - len(ok),
                     "faults": sorted({f for r in runs for f in r["faults"]}),
-                    "heading_drift_deg": _mean(r["heading_drift_deg"] for r in runs),
+                    "heading_drift_deg": _mean(r["heading_drift_deg"] for r in own),
                     "recovered_seeds": recovered,
                 }
             )
@@ -393,7 +424,7 @@ def markdown_table(doc: dict[str, Any]) -> str:
     lines = [head, "|" + "---|" * 14]
     for r, x in zip(doc["rows"], doc["extras"], strict=True):
         rec = _fmt(r["recovery_s"], 2)
-        if r["window"] == "after_change" and r["recovery_s"] is None and x["seeds"]:
+        if r["window"] in AFTER and r["recovery_s"] is None and x["seeds"]:
             rec = f"not all ({x['recovered_seeds']}/{x['seeds']})"
         lines.append(
             "| "

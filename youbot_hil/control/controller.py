@@ -129,6 +129,20 @@ class TaskSpaceController:
         self._fed_last = False  #: the last cycle gave the estimator its pair (the next one follows it)
         self._inv_ts = 1.0 / ts
 
+    def hand_over(self, params: ControllerParams, truth: Callable[[], Array] | None = None) -> None:
+        """Go on as the variant ``params`` names, from this one's J_hat and state (the evaluation's paired
+        runs: every variant takes over one run at the same moment, so that all meet the same change).
+        The estimator is kept when the variant has the same kind (``fixed_gains`` from ``stkf``)."""
+        est_name, gains_name = VARIANTS[params.name]
+        if est_name != VARIANTS[self.name][0]:
+            J = self.estimator.J.copy()
+            self.estimator = make_estimator(params, est_name, truth, self.ts)
+            self.estimator.reset(J)
+            self.monitor.reset()
+            self._fed_last = False  # the new estimator's first sample follows nothing
+        self.gains = make_gains(params, gains_name)
+        self.params, self.name = params, params.name
+
     def start(self) -> None:
         """Begin: probe for J_hat(0) unless an estimate is held (or probing is off), then track."""
         self.smc.restart()
