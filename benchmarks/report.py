@@ -164,6 +164,15 @@ def _bar(path: Path, labels: list[str], series: dict[str, list[float]], ylabel: 
     plt.close(fig)
 
 
+def _run_label(r: dict[str, Any], short: bool = False) -> str:
+    """A loop run's name in tables and figures: rate, SCHED_FIFO (the emulator's too), recorder."""
+    fifo, sim, rec = (" F", " S", " R") if short else (" FIFO", " +simFIFO", " +rec")
+    return (
+        f"{r['rate_hz']:g}{'' if short else ' Hz'}{fifo if r['sched_fifo'] else ''}"
+        f"{sim if r.get('sim_fifo') else ''}{rec if r['recorder'] else ''}"
+    )
+
+
 def _attribution(out: list[str], runs: list[dict[str, Any]]) -> None:
     """Every overrun's cause (youbot_hil/manager/attribution.py), and the platform's checked by the floor."""
     if not any("overruns_by_cause" in r for r in runs):
@@ -172,7 +181,7 @@ def _attribution(out: list[str], runs: list[dict[str, Any]]) -> None:
     for r in runs:
         if "overruns_by_cause" not in r:
             continue
-        row = {"run": f"{r['rate_hz']:g} Hz{' FIFO' if r['sched_fifo'] else ''}{' +rec' if r['recorder'] else ''}"}
+        row = {"run": _run_label(r)}
         row |= {f"o_{c}": n for c, n in r["overruns_by_cause"].items()}
         row |= {f"s_{c}": n for c, n in r["skipped_by_cause"].items()}
         row |= {"confirmed": r["platform_late_cycles_floor_late_too"], "alone": r["platform_late_cycles_floor_on_time"]}
@@ -530,6 +539,7 @@ def generate(results: Path, docs: Path) -> Path:
         [
             ("rate_hz", "Hz"),
             ("sched_fifo", "FIFO"),
+            ("sim_fifo", "emulator FIFO"),
             ("recorder", "recorder"),
             ("period_jitter_p50_us", "jitter p50"),
             ("period_jitter_p99_us", "p99"),
@@ -555,9 +565,7 @@ def generate(results: Path, docs: Path) -> Path:
         out.append("\nCPU and memory per process (% of one core; RSS in MB, start -> end):\n\n")
         cpu_rows = []
         for r in runs:
-            row: dict[str, Any] = {
-                "run": f"{r['rate_hz']:g} Hz{' FIFO' if r['sched_fifo'] else ''}{' +rec' if r['recorder'] else ''}"
-            }
+            row: dict[str, Any] = {"run": _run_label(r)}
             for n, p in r["processes"].items():
                 row[n] = f"{_f(p['cpu_pct'], 1)} % / {_f(p['rss_mb_start'], 0)} -> {_f(p['rss_mb_end'], 0)}"
             cpu_rows.append(row)
@@ -580,10 +588,10 @@ def generate(results: Path, docs: Path) -> Path:
             )
         _bar(
             img / "jitter_ratio.png",
-            [f"{r['rate_hz']:g}{' F' if r['sched_fifo'] else ''}{' R' if r['recorder'] else ''}" for r in runs],
+            [_run_label(r, short=True) for r in runs],
             {"ratio p50": [r["jitter_ratio_p50"] for r in runs], "ratio p99": [r["jitter_ratio_p99"] for r in runs]},
             "daemon / floor",
-            "loop jitter against the floor (F: SCHED_FIFO, R: recorder)",
+            "loop jitter against the floor (F: SCHED_FIFO, S: emulator FIFO too, R: recorder)",
         )
         out.append("\n![jitter ratio](img/jitter_ratio.png)\n")
 

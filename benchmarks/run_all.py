@@ -74,6 +74,9 @@ def _loop_matrix(quick: bool) -> dict[str, Any]:
         for fifo in (False, True):
             for rec in (True, False):
                 runs.append(loop_timing.run(rate=rate, seconds=60.0, fifo=fifo, recorder=rec))
+    # the drives have processors of their own: with the emulator SCHED_FIFO too, a feedback_late overrun is
+    # the bus path's, not the emulator's starvation on the bench's shared cores
+    runs.append(loop_timing.run(rate=200.0, seconds=60.0, fifo=True, recorder=True, sim_fifo=True))
     highest = None
     for rate in (250.0, 300.0, 333.0):  # the software's ceiling: the hub has no bit timing, so past the bus's
         r = loop_timing.run(rate=rate, seconds=30.0, recorder=True, ignore_bus_budget=True)

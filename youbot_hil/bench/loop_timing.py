@@ -32,9 +32,12 @@ def run(
     bus: str | None = None,
     workdir: Path | None = None,
     ignore_bus_budget: bool = False,
+    sim_fifo: bool = False,
 ) -> dict[str, Any]:
     """One run; the JSON fields of the report. ``ignore_bus_budget``: let the daemon run above what a
-    1 Mbit/s bus carries (only on a bus without bit timing, as the socketcand hub is)."""
+    1 Mbit/s bus carries (only on a bus without bit timing, as the socketcand hub is). ``sim_fifo``: the
+    emulator SCHED_FIFO, below the daemon's priority, as drives with their own processors are never
+    starved by the host (its feedback then is late only when the bus path is)."""
     tmp = Path(workdir or tempfile.mkdtemp(prefix="bench-loop-"))
     daemon_cfg: dict[str, Any] = {
         "can": {"ignore_bus_budget": ignore_bus_budget},
@@ -42,12 +45,14 @@ def run(
         "telemetry": {"timing_decimation": max(1, int(rate))},
         "logging": {"level": "warning", "format": "json"},
     }
-    topo = Topology(tmp, "bench", bus, daemon_cfg, {"logging": {"level": "warning", "format": "json"}})
+    sim_cfg = {"logging": {"level": "warning", "format": "json"}, "sched_fifo": sim_fifo}
+    topo = Topology(tmp, "bench", bus, daemon_cfg, sim_cfg)
     out: dict[str, Any] = {
         "benchmark": "loop",
         "rate_hz": rate,
         "seconds": seconds,
         "sched_fifo": fifo,
+        "sim_fifo": sim_fifo,
         "recorder": recorder,
         "transport": topo.transport,
     }

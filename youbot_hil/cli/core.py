@@ -67,7 +67,12 @@ def _bench(args: argparse.Namespace) -> int:
         from youbot_hil.bench import loop_timing
 
         result = loop_timing.run(
-            rate=args.rate, seconds=args.seconds, fifo=args.fifo, recorder=not args.no_recorder, bus=args.can
+            rate=args.rate,
+            seconds=args.seconds,
+            fifo=args.fifo,
+            recorder=not args.no_recorder,
+            bus=args.can,
+            sim_fifo=args.sim_fifo,
         )
     elif args.what == "zenoh":
         from youbot_hil.bench import zenoh_latency
@@ -141,6 +146,9 @@ def register(sub: Any) -> None:
     b.add_argument("--seconds", type=float, default=60.0, help="loop, record, hostile, scale: duration")
     b.add_argument("--fifo", action="store_true", help="loop: SCHED_FIFO for the daemon and the floor")
     b.add_argument("--no-recorder", action="store_true", help="loop: without the recorder")
+    b.add_argument(
+        "--sim-fifo", action="store_true", help="loop: the emulator SCHED_FIFO (drives a busy host never starves)"
+    )
     b.add_argument("--can", default=None, help="loop: bus (default: the emulator's socketcand hub)")
     b.add_argument("--setpoints", type=int, default=200, help="zenoh: setpoints to time")
     b.add_argument("--robots", type=int, default=2, help="scale: robots (emulator + daemon each) on one router")
