@@ -22,7 +22,7 @@ from firmware_sim.evaluation.sim_hardware import SimulatedYoubot
 from firmware_sim.world.kinematics import YoubotKinematics
 from firmware_sim.world.plant import Plant, PlantParams
 from youbot_hil.control.trajectory import Circle
-from youbot_hil.evaluation.offline import MemoryOutbound, QuietLog, ScriptInbound
+from youbot_hil.evaluation.offline import MemoryOutbound, QuietLog, ScriptInbound, SimClock
 from youbot_hil.hardware.interface import DriveCommand, Feedback
 from youbot_hil.infra.clock import SystemClock
 from youbot_hil.manager.attribution import Attribution, GcTimer, SchedStat
@@ -181,7 +181,7 @@ def test_the_loop_names_each_injected_cause() -> None:
     start = {"k": 0}
 
     def script() -> bool:
-        st = outbound.states[-1] if outbound.states else None
+        st = outbound.last_state()
         if st is not None and st["lifecycle"] == "inactive" and not start["k"]:
             inbound.queue.append(Command(command="activate"))
             inbound.queue.append(circle_setpoint(Circle(radius=0.3, height=0.55, laps=1, duration=20)).model_copy(
@@ -192,11 +192,42 @@ def test_the_loop_names_each_injected_cause() -> None:
         return bool(start["k"]) and hw.reads > start["k"] + 400
 
     loop.run(until=script)
+    assert isinstance(loop.attribution.sched, SchedStat)  # on real time the kernel's counters are read
     by_cause = loop.stats.overruns_by_cause
     assert by_cause["feedback_late"] >= 1 and by_cause["gc"] >= 1 and by_cause["own_work"] >= 1, by_cause
     assert loop.stats.overruns == sum(by_cause.values())  # every overrun has a cause
     causes = {s.get("late_cause") for s in outbound.states} - {None}
     assert {"feedback_late", "gc", "own_work"} <= causes  # and the state telemetry says it
+
+
+def test_on_simulated_time_no_scheduler_counters_are_read_and_the_rule_still_names_causes(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    cfg = daemon_config(daemon_config_default_controller(), 1 / PERIOD)
+    clock = SimClock()
+    hw = SimulatedYoubot(Plant(PlantParams(), YoubotKinematics()), clock, PERIOD)
+    loop = ControlLoop(cfg.manager(), hw, ScriptInbound(), MemoryOutbound(), clock=clock, logger=QuietLog())
+    reads = os.pread
+    counted = {"n": 0}
+
+    def pread(fd: int, n: int, offset: int) -> bytes:
+        counted["n"] += 1
+        return reads(fd, n, offset)
+
+    monkeypatch.setattr(os, "pread", pread)
+    loop.run(until=lambda: loop.k >= 50)
+    monkeypatch.undo()
+    assert loop.k == 50 and loop.attribution.sched is None and counted["n"] == 0
+    a = Attribution(LoopConfig(), PERIOD)
+    a.start(kernel=False)
+    try:
+        a.ended()
+        a.woke()
+        a.fed()
+        assert a.explain(0.001, wake=0.0, t_feedback=0.004, end=0.0045) == "feedback_late"
+        assert a.explain(0.005, wake=0.0, t_feedback=0.001, end=0.010) == "own_work"
+    finally:
+        a.close()
 
 
 def daemon_config_default_controller() -> Any:

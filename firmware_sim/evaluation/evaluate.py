@@ -166,10 +166,14 @@ def run_job(job: Job) -> dict[str, Any]:
     nominal = ArmGeometry()
     tr = _Trace([], [], [], [], [], [], [])
     state = {"changed": False, "scale": 1.0, "handed_over": not job.handover}
+    windows = _windows(job, duration, laps)  # the transient's start is the first cycle's t, added then
+    everywhere = job.scenario in CHANGES  # the recovery follows the error past its window
 
     def hook(loop: ControlLoop, t: float | None) -> None:
         if t is None:
             return
+        if not job.handover and "transient" not in windows:
+            windows["transient"] = (t, t + WINDOW_S)
         if not state["handed_over"] and t >= CHANGE_AT_S - HANDOVER_LEAD_S:
             loop.controller.hand_over(ctrl, truth)
             state["handed_over"] = True
@@ -187,6 +191,20 @@ def run_job(job: Job) -> dict[str, Any]:
                 plant.set_payload(PAYLOAD_KG)
             elif s == "wheel_slip":
                 plant.mecanum_effectiveness = SLIP
+        tr.t.append(t)
+        tr.phi.append(float(plant.state.base[2]))
+        inside = any(a <= t <= b for a, b in windows.values())
+        if inside or everywhere:
+            e = plant.chi() - loop.tracker.chi_d
+            tr.err.append(math.sqrt(float(e @ e)))
+        else:
+            tr.err.append(math.nan)
+        if not inside:  # what only a window reads: not worked out between them (a third of a laps_10 run)
+            tr.lam.append(math.nan)
+            tr.nis.append(math.nan)
+            tr.jexc.append(math.nan)
+            tr.jfro.append(math.nan)
+            return
         est = loop.controller.estimator
         J = hw.true_jacobian()
         w = loop.controller.omega
@@ -194,15 +212,11 @@ def run_job(job: Job) -> dict[str, Any]:
         n = math.sqrt(float(Jw @ Jw))
         dJw = est.J @ w - Jw
         dJ = (est.J - J).ravel()
-        e = plant.chi() - loop.tracker.chi_d
-        tr.t.append(t)
-        tr.err.append(math.sqrt(float(e @ e)))
         tr.lam.append(float(est.lam))
         nis = getattr(est, "nis", None)
         tr.nis.append(float(nis) if nis is not None and not est.frozen else math.nan)
         tr.jexc.append(math.sqrt(float(dJw @ dJw)) / n if n > 1e-6 else math.nan)
         tr.jfro.append(math.sqrt(float(dJ @ dJ)) / max(math.sqrt(float(np.vdot(J, J))), 1e-12))
-        tr.phi.append(float(plant.state.base[2]))
 
     later: list[tuple[float, Setpoint]] = []
     if job.scenario == "trajectory_change":
@@ -212,22 +226,10 @@ def run_job(job: Job) -> dict[str, Any]:
         cfg.manager(), hw, clock, circle_setpoint(circle), duration, truth=truth, on_cycle=hook, later=later
     )
     faults = [e["reason"] for e in res.events if e["kind"] == "fault"]
+    if not job.handover:
+        windows.setdefault("transient", (0.0, WINDOW_S))  # a run that never got onto its trajectory
     t = np.array(tr.t)
     err = np.array(tr.err)
-    windows: dict[str, tuple[float, float]] = {}
-    if not job.handover:
-        t0 = float(t[0]) if t.size else 0.0
-        windows["transient"] = (t0, t0 + WINDOW_S)
-        quick_steady = job.quick and job.scenario != "laps_10"
-        windows["steady"] = (duration - 10.0, duration) if quick_steady else last_lap(duration, laps)
-    after = (CHANGE_AT_S, CHANGE_AT_S + WINDOW_S)
-    if job.scenario in CHANGES:
-        if job.handover:
-            windows["after_change_paired"] = after
-        else:
-            windows["after_change"] = after
-            if job.controller == "stkf":  # the paired runs' common history is this run
-                windows["after_change_paired"] = after
     change_end = CHANGE_AT_S + (RAMP_S if job.scenario == "link_ramp" else 0.0)
     out: dict[str, Any] = {"job": job, "faults": faults, "wall_s": res.wall_s, "windows": {}}
     out["cpu_s"] = time.process_time() - cpu0
@@ -252,6 +254,24 @@ def run_job(job: Job) -> dict[str, Any]:
     del res
     gc.collect()  # the loop's cyclic garbage: the next run's gc.freeze would keep it (a worker runs many)
     return out
+
+
+def _windows(job: Job, duration: float, laps: float) -> dict[str, tuple[float, float]]:
+    """The run's windows (name: (start, end) in time along the trajectory), but the transient's,
+    which starts at the run's first cycle on it."""
+    windows: dict[str, tuple[float, float]] = {}
+    if not job.handover:
+        quick_steady = job.quick and job.scenario != "laps_10"
+        windows["steady"] = (duration - 10.0, duration) if quick_steady else last_lap(duration, laps)
+    after = (CHANGE_AT_S, CHANGE_AT_S + WINDOW_S)
+    if job.scenario in CHANGES:
+        if job.handover:
+            windows["after_change_paired"] = after
+        else:
+            windows["after_change"] = after
+            if job.controller == "stkf":  # the paired runs' common history is this run
+                windows["after_change_paired"] = after
+    return windows
 
 
 def moving_rms(t: np.ndarray, err: np.ndarray, window_s: float = MOVING_RMS_S) -> np.ndarray:

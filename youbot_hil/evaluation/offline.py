@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import time
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,6 +38,8 @@ class QuietLog:
 
 class SimClock:
     """Simulated time: sleeping to a deadline jumps there."""
+
+    real_time = False
 
     def __init__(self, t0: float = 1000.0, wall0: float = 1.8e9) -> None:
         self.t = t0
@@ -71,9 +74,11 @@ class ScriptInbound:
 
 @dataclass
 class MemoryOutbound:
-    """What the loop publishes, kept in memory: state telemetry decoded, events decoded."""
+    """What the loop publishes, kept in memory: the state telemetry as it came, decoded on demand,
+    and the events decoded. Bytes, because the garbage collector never scans them: kept decoded, the
+    40,000 states of a 200 s run made each of its full collections cost as much as a tenth of the run."""
 
-    states: list[dict[str, Any]] = field(default_factory=list)
+    payloads: list[bytes] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
     estimator_payloads: int = 0
     events_dropped: int = 0
@@ -81,7 +86,16 @@ class MemoryOutbound:
 
     def state(self, payload: bytes) -> None:
         """…/telemetry/state."""
-        self.states.append(json.loads(payload))
+        self.payloads.append(payload)
+
+    def last_state(self) -> dict[str, Any] | None:
+        """The latest state telemetry, decoded (None before the first)."""
+        return json.loads(self.payloads[-1]) if self.payloads else None
+
+    @property
+    def states(self) -> list[dict[str, Any]]:
+        """Every state telemetry so far, decoded."""
+        return [json.loads(p) for p in self.payloads]
 
     def estimator(self, payload: bytes) -> None:
         """…/telemetry/estimator (counted only)."""
@@ -121,13 +135,18 @@ class OfflineResult:
     """The history of one run and what the loop said."""
 
     history: RunHistory
-    states: list[dict[str, Any]]
+    state_payloads: list[bytes]
     events: list[dict[str, Any]]
     cycles: int
     probe_cycles: int
     approach_s: float
     wall_s: float
     loop: ControlLoop
+
+    @property
+    def states(self) -> list[dict[str, Any]]:
+        """The loop's state telemetry, decoded."""
+        return [json.loads(p) for p in self.state_payloads]
 
 
 def run(
@@ -154,11 +173,13 @@ def run(
     inbound, outbound = ScriptInbound(), MemoryOutbound()
     loop = ControlLoop(settings, hardware, inbound, outbound, clock=clock, truth=truth, logger=QuietLog())
     start = clock.monotonic()
-    rows: list[tuple[dict[str, Any], float, float]] = []  # (state telemetry, Jacobian error, t) on the trajectory
+    # on the trajectory, per cycle: t, chi, chi_d, G, omega (from the state telemetry) and the Jacobian
+    # error; flat arrays of doubles, which the garbage collector does not scan (see MemoryOutbound)
+    rows = {name: array("d") for name in ("t", "chi", "chi_d", "G", "omega", "jacobian_error")}
     script = _Script()
 
     def after_cycle() -> bool:
-        st = outbound.states[-1] if outbound.states else None
+        st = outbound.last_state()
         if st is None:
             return clock.monotonic() - start > timeout_s
         if st["lifecycle"] == "inactive" and not script.activated:
@@ -188,7 +209,10 @@ def run(
             if true_jacobian is not None:
                 J = true_jacobian()
                 jerr = float(np.linalg.norm(loop.controller.estimator.J - J)) / max(float(np.linalg.norm(J)), 1e-12)
-            rows.append((st, jerr, t_traj))
+            rows["t"].append(t_traj)
+            for name in ("chi", "chi_d", "G", "omega"):
+                rows[name].extend(st[name])
+            rows["jacobian_error"].append(jerr)
         if on_cycle is not None:
             on_cycle(loop, t_traj)
         if st["lifecycle"] == "fault":
@@ -198,16 +222,16 @@ def run(
     loop.run(until=after_cycle)
     approach = script.approach_s or 0.0
     hist = RunHistory(
-        t=np.array([r[2] for r in rows]),
-        chi=np.array([r[0]["chi"] for r in rows]).reshape(-1, 3),
-        chi_d=np.array([r[0]["chi_d"] for r in rows]).reshape(-1, 3),
-        G=np.array([r[0]["G"] for r in rows]).reshape(-1, 3),
-        omega=np.array([r[0]["omega"] for r in rows]).reshape(-1, 8),
-        jacobian_error=np.array([r[1] for r in rows]) if true_jacobian is not None else None,
+        t=np.array(rows["t"]),
+        chi=np.array(rows["chi"]).reshape(-1, 3),
+        chi_d=np.array(rows["chi_d"]).reshape(-1, 3),
+        G=np.array(rows["G"]).reshape(-1, 3),
+        omega=np.array(rows["omega"]).reshape(-1, 8),
+        jacobian_error=np.array(rows["jacobian_error"]) if true_jacobian is not None else None,
     )
     return OfflineResult(
         history=hist,
-        states=outbound.states,
+        state_payloads=outbound.payloads,
         events=outbound.events,
         cycles=loop.k,
         probe_cycles=script.probe_cycles,

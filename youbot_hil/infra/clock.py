@@ -56,6 +56,7 @@ class SystemClock:
     same loop on simulated time.
     """
 
+    real_time = True
     monotonic = staticmethod(time.monotonic)
     wall = staticmethod(time.time)
     sleep_until = staticmethod(sleep_until)

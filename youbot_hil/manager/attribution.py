@@ -104,10 +104,12 @@ class Attribution:
         self._gc_end = self._gc_wake = 0.0
         self._end = self._fed = (0.0, 0.0, 0)
 
-    def start(self) -> None:
-        """In the loop's thread, before its first cycle."""
+    def start(self, kernel: bool = True) -> None:
+        """In the loop's thread, before its first cycle; ``kernel``: read the thread's scheduler counters
+        (not on simulated time, where no cycle is ever late and the offline runner would pay two reads
+        of /proc a cycle, 6 % of a run, for nothing)."""
         self.gc.start()
-        self.sched = SchedStat()
+        self.sched = SchedStat() if kernel else None
         self.ended()
 
     def _sample(self) -> tuple[float, float, int]:

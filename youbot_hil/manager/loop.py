@@ -101,7 +101,7 @@ class ControlLoop:
         period, clock = self.period, self.clock
         deadline = clock.monotonic() + period
         why = self.attribution
-        why.start()
+        why.start(clock.real_time)
         self.collector.start()
         while not self._stop.is_set():
             self._wait(deadline)
