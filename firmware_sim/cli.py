@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import typing
@@ -98,8 +99,16 @@ def _evaluate(argv: Sequence[str]) -> int:
         "--quick",
         action="store_true",
         help="2 seeds and shorter runs: 1.5 laps in 30 s instead of 2 in 40 s (steady window: the last 10 s, "
-        "half a lap); laps_10 keeps its 10 laps. About 5 minutes on an idle 2-core machine (about 600 s of CPU; "
-        "much longer when others share the cores).",
+        "half a lap); laps_10 keeps its 10 laps; without the after_change_paired window (--paired for it). "
+        "About 5 minutes on an idle 2-core machine (about 540 s of CPU; 6 minutes with --paired; much longer "
+        "when others share the cores).",
+    )
+    p.add_argument(
+        "--paired",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the after_change_paired window: every controller taking over the STKF's run 1 s before the change "
+        "(default: on, off with --quick)",
     )
     p.add_argument("--controller", action="append", choices=ev.CONTROLLERS, help="only these (repeatable)")
     p.add_argument("--mode", action="append", choices=ev.MODES, help="only these (repeatable)")
@@ -121,6 +130,7 @@ def _evaluate(argv: Sequence[str]) -> int:
         workers=a.workers,
         quick=a.quick,
         progress=not a.no_progress,
+        paired=a.paired if a.paired is not None else not a.quick,
     )
     if a.out:
         a.out.write_text(json.dumps(doc, indent=1) + "\n")

@@ -26,7 +26,7 @@ def link_step_rows() -> list[dict[str, object]]:
     """frozen and oracle_true, feedforward, links +10 % at once, one seed, the quick runs (both cores)."""
     out = subprocess.run(
         [
-            *(sys.executable, "-m", "firmware_sim.cli", "evaluate", "--quick", "--seeds", "1", "--json"),
+            *(sys.executable, "-m", "firmware_sim.cli", "evaluate", "--quick", "--paired", "--seeds", "1", "--json"),
             *("--controller", "frozen", "--controller", "oracle_true", "--mode", "feedforward"),
             *("--scenario", "link_step"),
         ],
@@ -75,6 +75,25 @@ def test_recovery_time() -> None:
     # a ramp is counted from its end: back at 12.5 s is 0.5 s after a ramp that ended at 12 s, 0 after one at 13 s
     assert ev.recovery_time(t, spike, 10.0, 12.0) == pytest.approx(0.5, abs=0.02)
     assert ev.recovery_time(t, spike, 10.0, 13.0) == 0.0
+
+
+def test_without_the_paired_runs_there_is_no_paired_window() -> None:
+    """--quick's default: no hand-over runs, and no row of the STKF alone in the paired window."""
+    todo = ev.jobs(1, ("stkf", "frozen"), ("paper",), ("link_step",), quick=True, paired=False)
+    assert [(j.controller, j.handover) for j in todo] == [("stkf", False), ("frozen", False)]
+    assert sum(j.handover for j in ev.jobs(1, ("stkf", "frozen"), ("paper",), ("link_step",), quick=True)) == 1
+    window = {"rms_mm": 1.0, "max_mm": 2.0, "recovery_s": 0.5, "lambda_active_pct": 0.0, "nis_median": None,
+              "j_excited_error": 0.01, "j_frobenius_error": 0.02}  # fmt: skip
+    own = {"transient": window, "steady": window, "after_change": window}
+    results = [
+        {"job": todo[0], "windows": own | {"after_change_paired": window}, "faults": [], "heading_drift_deg": 0.0},
+        {"job": todo[1], "windows": own, "faults": [], "heading_drift_deg": 0.0},
+    ]
+    rows, _ = ev.aggregate(results)
+    assert {r["window"] for r in rows} == {"transient", "steady", "after_change"} and len(rows) == 6
+    handed = ev.Job("frozen", "paper", "link_step", 0, True, handover=True)
+    rows, _ = ev.aggregate([*results, {"job": handed, "windows": {"after_change_paired": window}, "faults": []}])
+    assert sorted(r["controller"] for r in rows if r["window"] == "after_change_paired") == ["frozen", "stkf"]
 
 
 def test_the_broyden_gate_refuses_a_glitch_and_takes_a_change() -> None:

@@ -313,18 +313,21 @@ def jobs(
     modes: Sequence[str] = MODES,
     scenarios: Sequence[str] = SCENARIOS,
     quick: bool = False,
+    paired: bool = True,
 ) -> list[Job]:
-    """Every run, longest first (so that two workers finish together)."""
+    """Every run, longest first (so that two workers finish together); ``paired``: with the runs of the
+    after_change_paired window."""
     out = [Job(c, m, s, seed, quick) for s in scenarios for c in controllers for m in modes for seed in range(seeds)]
-    out += [
-        Job(c, m, s, seed, quick, handover=True)
-        for s in scenarios
-        if s in CHANGES
-        for c in controllers
-        if c != "stkf"
-        for m in modes
-        for seed in range(seeds)
-    ]
+    if paired:
+        out += [
+            Job(c, m, s, seed, quick, handover=True)
+            for s in scenarios
+            if s in CHANGES
+            for c in controllers
+            if c != "stkf"
+            for m in modes
+            for seed in range(seeds)
+        ]
     out.sort(key=lambda j: j.scenario != "laps_10")
     return out
 
@@ -367,11 +370,12 @@ def aggregate(results: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], 
         j = r["job"]
         groups.setdefault((j.controller, j.mode, j.scenario), []).append(r)
     rows, extras = [], []
+    paired = any(r["job"].handover for r in results)  # else the STKF's own after_change_paired is all there is
     order = {n: i for i, n in enumerate(CONTROLLERS + MODES + SCENARIOS + WINDOWS)}
     for (c, m, s), runs in sorted(groups.items(), key=lambda kv: [order[k] for k in kv[0]]):
         own = [r for r in runs if not r["job"].handover]
         for w in WINDOWS:
-            if w in AFTER and s not in CHANGES:
+            if (w in AFTER and s not in CHANGES) or (w == "after_change_paired" and not paired):
                 continue
             got = [r["windows"][w] for r in runs if w in r["windows"]]
             ok = [g for g in got if g is not None]
@@ -411,16 +415,18 @@ def evaluate(
     workers: int | None = None,
     quick: bool = False,
     progress: bool = False,
+    paired: bool = True,
 ) -> dict[str, Any]:
     """The whole evaluation: rows, extras, and how long it took (wall, and CPU summed over the runs)."""
     t0 = time.perf_counter()
-    results = run_all(jobs(seeds, controllers, modes, scenarios, quick), workers, progress)
+    results = run_all(jobs(seeds, controllers, modes, scenarios, quick, paired), workers, progress)
     rows, extras = aggregate(results)
     return {
         "rows": rows,
         "extras": extras,
         "seeds": seeds,
         "quick": quick,
+        "paired": paired,
         "runs": len(results),
         "wall_s": time.perf_counter() - t0,
         "cpu_s": sum(r["cpu_s"] for r in results),
