@@ -107,7 +107,7 @@ def jobs(quick: bool) -> list[tuple[str, Callable[[], Any]]]:
         ("step", lambda: step.run(steps=5_000 if quick else 20_000, asleep_steps=300 if quick else 1000)),
         ("alloc", lambda: alloc.run(cycles=2000 if quick else 6000)),
         ("accuracy_offline", lambda: {"rows": accuracy.offline(quick)}),
-        ("evaluation", lambda: evaluate.evaluate(seeds=2 if quick else 5, quick=quick, paired=not quick)),
+        ("evaluation", lambda: evaluate.evaluate(seeds=2 if quick else 5, quick=quick)),
         ("accuracy_bus", lambda: {"rows": accuracy.over_the_bus(quick)}),
         ("limits", lambda: limits.run_all(quick)),
         ("loop", lambda: _loop_matrix(quick)),

@@ -130,7 +130,7 @@ def _evaluate(argv: Sequence[str]) -> int:
         workers=a.workers,
         quick=a.quick,
         progress=not a.no_progress,
-        paired=a.paired if a.paired is not None else not a.quick,
+        paired=a.paired,
     )
     if a.out:
         a.out.write_text(json.dumps(doc, indent=1) + "\n")

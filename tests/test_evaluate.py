@@ -79,9 +79,9 @@ def test_recovery_time() -> None:
 
 def test_without_the_paired_runs_there_is_no_paired_window() -> None:
     """--quick's default: no hand-over runs, and no row of the STKF alone in the paired window."""
-    todo = ev.jobs(1, ("stkf", "frozen"), ("paper",), ("link_step",), quick=True, paired=False)
+    todo = ev.jobs(1, ("stkf", "frozen"), ("paper",), ("link_step",), quick=True)
     assert [(j.controller, j.handover) for j in todo] == [("stkf", False), ("frozen", False)]
-    assert sum(j.handover for j in ev.jobs(1, ("stkf", "frozen"), ("paper",), ("link_step",), quick=True)) == 1
+    assert sum(j.handover for j in ev.jobs(1, ("stkf", "frozen"), ("paper",), ("link_step",), True, True)) == 1
     window = {"rms_mm": 1.0, "max_mm": 2.0, "recovery_s": 0.5, "lambda_active_pct": 0.0, "nis_median": None,
               "j_excited_error": 0.01, "j_frobenius_error": 0.02}  # fmt: skip
     own = {"transient": window, "steady": window, "after_change": window}

@@ -53,7 +53,7 @@ from youbot_hil.protocol.canopen import (
     TPDO_BASE,
     NmtCommand,
 )
-from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, NODE_ORDER, POSE_NODE_ID
+from youbot_hil.protocol.youbot import DRIVE_NODE_IDS, NODE_ORDER, POSE_NODE_ID, WHEEL_NODE_IDS
 
 DRIVES = DRIVE_NODE_IDS
 POSE = POSE_NODE_ID
@@ -68,7 +68,8 @@ def cycle_rpdos(k: int) -> list[tuple[int, bytes]]:
     """Cycle k's RPDO of every drive (COB-ID, data): shutdown for 10 cycles, then enable operation; the
     wheels turn."""
     cw = 0x06 if k < 10 else 0x0F
-    return [(RPDO_BASE[0] + nid, struct.pack("<Hi", cw, WHEEL_TICKS_PER_S if nid <= 4 else 0)) for nid in DRIVES]
+    ticks = {nid: WHEEL_TICKS_PER_S if nid in WHEEL_NODE_IDS else 0 for nid in DRIVES}
+    return [(RPDO_BASE[0] + nid, struct.pack("<Hi", cw, ticks[nid])) for nid in DRIVES]
 
 
 # ---------------------------------------------------------------------- helpers

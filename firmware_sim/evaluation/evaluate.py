@@ -313,12 +313,12 @@ def jobs(
     modes: Sequence[str] = MODES,
     scenarios: Sequence[str] = SCENARIOS,
     quick: bool = False,
-    paired: bool = True,
+    paired: bool | None = None,
 ) -> list[Job]:
     """Every run, longest first (so that two workers finish together); ``paired``: with the runs of the
-    after_change_paired window."""
+    after_change_paired window (None: unless quick)."""
     out = [Job(c, m, s, seed, quick) for s in scenarios for c in controllers for m in modes for seed in range(seeds)]
-    if paired:
+    if (not quick) if paired is None else paired:
         out += [
             Job(c, m, s, seed, quick, handover=True)
             for s in scenarios
@@ -415,7 +415,7 @@ def evaluate(
     workers: int | None = None,
     quick: bool = False,
     progress: bool = False,
-    paired: bool = True,
+    paired: bool | None = None,
 ) -> dict[str, Any]:
     """The whole evaluation: rows, extras, and how long it took (wall, and CPU summed over the runs)."""
     t0 = time.perf_counter()
@@ -426,7 +426,7 @@ def evaluate(
         "extras": extras,
         "seeds": seeds,
         "quick": quick,
-        "paired": paired,
+        "paired": any(r["job"].handover for r in results),
         "runs": len(results),
         "wall_s": time.perf_counter() - t0,
         "cpu_s": sum(r["cpu_s"] for r in results),

@@ -72,6 +72,11 @@ class ScriptInbound:
         return out
 
 
+def decoded(payloads: Sequence[bytes]) -> list[dict[str, Any]]:
+    """State telemetry payloads as documents."""
+    return [json.loads(p) for p in payloads]
+
+
 @dataclass
 class MemoryOutbound:
     """What the loop publishes, kept in memory: the state telemetry as it came, decoded on demand,
@@ -95,7 +100,7 @@ class MemoryOutbound:
     @property
     def states(self) -> list[dict[str, Any]]:
         """Every state telemetry so far, decoded."""
-        return [json.loads(p) for p in self.payloads]
+        return decoded(self.payloads)
 
     def estimator(self, payload: bytes) -> None:
         """…/telemetry/estimator (counted only)."""
@@ -112,6 +117,8 @@ class MemoryOutbound:
         """Nobody asks offline."""
         return 0
 
+
+_HISTORY_VECTORS = ("chi", "chi_d", "G", "omega")  #: what the history takes of each state telemetry
 
 #: called after every cycle with the loop and the time along the setpoint's trajectory proper
 #: (after its approach; None before the setpoint started): the scenario's hook
@@ -146,7 +153,7 @@ class OfflineResult:
     @property
     def states(self) -> list[dict[str, Any]]:
         """The loop's state telemetry, decoded."""
-        return [json.loads(p) for p in self.state_payloads]
+        return decoded(self.state_payloads)
 
 
 def run(
@@ -175,7 +182,7 @@ def run(
     start = clock.monotonic()
     # on the trajectory, per cycle: t, chi, chi_d, G, omega (from the state telemetry) and the Jacobian
     # error; flat arrays of doubles, which the garbage collector does not scan (see MemoryOutbound)
-    rows = {name: array("d") for name in ("t", "chi", "chi_d", "G", "omega", "jacobian_error")}
+    rows = {name: array("d") for name in ("t", *_HISTORY_VECTORS, "jacobian_error")}
     script = _Script()
 
     def after_cycle() -> bool:
@@ -210,7 +217,7 @@ def run(
                 J = true_jacobian()
                 jerr = float(np.linalg.norm(loop.controller.estimator.J - J)) / max(float(np.linalg.norm(J)), 1e-12)
             rows["t"].append(t_traj)
-            for name in ("chi", "chi_d", "G", "omega"):
+            for name in _HISTORY_VECTORS:
                 rows[name].extend(st[name])
             rows["jacobian_error"].append(jerr)
         if on_cycle is not None:
