@@ -59,6 +59,9 @@ class Discard:
         """Nobody asks."""
         return 0
 
+    def flush(self) -> None:
+        """Nothing waits to be sent."""
+
 
 class Keep(Discard):
     """The broken variant: it keeps every state payload (a leak of at least one block a cycle)."""

@@ -102,10 +102,12 @@ def run_one(v: Variant, rate: float, seconds: float, workdir: Path) -> dict[str,
             procs = {p.name: p.pid for p in topo.procs}
             c0 = tool.status()["counters"]
             a = {n: procfs.sample(pid) for n, pid in procs.items()}
+            wa = {n: procfs.wakeups(pid) for n, pid in procs.items()}
             t0 = time.monotonic()
             time.sleep(seconds)
             wall = time.monotonic() - t0
             b = {n: procfs.sample(pid) for n, pid in procs.items()}
+            wb = {n: procfs.wakeups(pid) for n, pid in procs.items()}
             st = tool.status()
     finally:
         topo.stop_all()
@@ -124,7 +126,12 @@ def run_one(v: Variant, rate: float, seconds: float, workdir: Path) -> dict[str,
             out[n] = None
             continue
         cpu = sb.cpu_s - sa.cpu_s
-        out[n] = {"cpu_pct": 100.0 * cpu / wall, "us_per_cycle": 1e6 * cpu / cycles}
+        wake_a, wake_b = wa.get(n), wb.get(n)
+        out[n] = {
+            "cpu_pct": 100.0 * cpu / wall,
+            "us_per_cycle": 1e6 * cpu / cycles,
+            "wakeups_per_cycle": (wake_b - wake_a) / cycles if wake_a is not None and wake_b is not None else None,
+        }
     return out
 
 
@@ -164,12 +171,14 @@ def run(
         for n in PROCS:
             vals = [x[n]["us_per_cycle"] for x in runs if x[n]]
             pcts = [x[n]["cpu_pct"] for x in runs if x[n]]
+            wakes = [x[n]["wakeups_per_cycle"] for x in runs if x[n] and x[n].get("wakeups_per_cycle") is not None]
             ratios = [
                 x[n]["us_per_cycle"] / b[n]["us_per_cycle"] for x, b in zip(runs, base, strict=True) if x[n] and b[n]
             ]
             row[n] = {
                 "us_per_cycle_median": statistics.median(vals) if vals else None,
                 "cpu_pct_median": statistics.median(pcts) if pcts else None,
+                "wakeups_per_cycle_median": statistics.median(wakes) if wakes else None,
                 "ratio_median": statistics.median(ratios) if ratios else None,
                 "ratios": ratios,
             }
@@ -205,18 +214,20 @@ def table(out: dict[str, Any]) -> str:
     rate = out["rate_hz"]
     lines = [
         f"bus path at {rate:.0f} Hz, {out['rounds']} rounds of {out['seconds']:.0f} s: median us per cycle "
-        "(percent of a core), ratio to the baseline of the same round (median)"
+        "(percent of a core), ratio to the baseline of the same round (median), wake-ups per cycle"
     ]
-    lines.append(f"{'variant':<18}" + "".join(f"{n:>28}" for n in PROCS))
+    lines.append(f"{'variant':<18}" + "".join(f"{n:>34}" for n in PROCS))
     for name, row in out["variants"].items():
         cells = []
         for n in PROCS:
             c = row[n]
             if c["us_per_cycle_median"] is None:
-                cells.append(f"{'-':>28}")
+                cells.append(f"{'-':>34}")
                 continue
             ratio = f"{c['ratio_median']:.2f}x" if c["ratio_median"] is not None else "-"
-            cells.append(f"{c['us_per_cycle_median']:>9.0f} ({c['cpu_pct_median']:>4.1f} %) {ratio:>8}")
+            w = c.get("wakeups_per_cycle_median")
+            wakes = f"{w:.1f}" if w is not None else "-"
+            cells.append(f"{c['us_per_cycle_median']:>9.0f} ({c['cpu_pct_median']:>4.1f} %) {ratio:>8} {wakes:>5}")
         lines.append(f"{name:<18}" + "".join(cells))
     if "control_detected" in out:
         lines.append(f"control variant slower than the baseline in every round: {out['control_detected']}")

@@ -243,15 +243,21 @@ def _bus_path(out: list[str], results: Path) -> None:
             row[f"{p}_us"] = c["us_per_cycle_median"]
             row[f"{p}_pct"] = c["cpu_pct_median"]
             row[f"{p}_ratio"] = c["ratio_median"]
+            row[f"{p}_wakes"] = c.get("wakeups_per_cycle_median")  # absent from results older than the count
         rows.append(row)
     cols = [("variant", "variant"), ("what", "what")]
     for p, t in (("daemon", "daemon"), ("sim", "emulator"), ("record", "recorder")):
-        cols += [(f"{p}_us", f"{t} us/cycle"), (f"{p}_pct", "% core"), (f"{p}_ratio", "ratio")]
+        cols += [
+            (f"{p}_us", f"{t} us/cycle"),
+            (f"{p}_pct", "% core"),
+            (f"{p}_ratio", "ratio"),
+            (f"{p}_wakes", "wake-ups"),
+        ]
     out.append(
         f"{r['rounds']} rounds of {r['seconds']:g} s at {r['rate_hz']:g} Hz, every variant a fresh stack (emulator "
         "serving the hub, the daemon tracking the circle, the recorder) once per round in rotated order; CPU from "
         "/proc per control cycle the loop ran; medians over the rounds, the ratio is the median of each round's "
-        "value over that round's baseline."
+        "value over that round's baseline; wake-ups: the process's voluntary context switches (all threads) per cycle."
         + (
             f" The machine's 1-minute load average: {r['loadavg_1min'][0]:.1f} at the start, "
             f"{r['loadavg_1min'][1]:.1f} at the end (other work beside the bench)."

@@ -172,6 +172,32 @@ class Faulty(SimulatedYoubot):
         super().write(command, omega)
 
 
+def test_wake_ups_count_every_thread_s_sleeps() -> None:
+    """What the loop and bus-path benches report per cycle: each sleep of any thread alive is one more."""
+    import threading
+
+    from youbot_hil.infra import procfs
+
+    before = procfs.wakeups(os.getpid())
+    slept, done = threading.Event(), threading.Event()
+
+    def sleeper() -> None:
+        for _ in range(30):
+            time.sleep(0.001)
+        slept.set()
+        done.wait(10.0)
+
+    t = threading.Thread(target=sleeper)
+    t.start()
+    assert slept.wait(10.0)
+    during = procfs.wakeups(os.getpid())
+    done.set()
+    t.join()
+    assert before is not None and during is not None
+    assert during - before >= 30  # the other thread's sleeps (and this thread's waits)
+    assert procfs.wakeups(2**22 + 1) is None  # no such process
+
+
 def test_the_loop_names_each_injected_cause() -> None:
     cfg = daemon_config(daemon_config_default_controller(), 1 / PERIOD)
     clock = SystemClock()

@@ -7,6 +7,7 @@ the attribution of frames to cycles and at the SI feedback, not at any node beha
 
 from __future__ import annotations
 
+import math
 import struct
 import threading
 import time
@@ -128,6 +129,27 @@ def test_frames_already_queued_count_even_past_the_deadline(rig: tuple[YoubotCan
     assert fr.pose_counter == 7
     fr.sync()
     assert not fr.collect(PAST)  # and nothing queued: the deadline still ends the cycle at once
+
+
+def test_between_cycles_frames_wait_for_the_next_sync_and_count_in_its_cycle(
+    rig: tuple[YoubotCanHardware, Nodes],
+) -> None:
+    """No bring-up runs: serve leaves the bus alone (no wake-up per heartbeat), and the next read takes
+    the heartbeat and the EMCY that came in between, before its SYNC, into that cycle's feedback."""
+    hw, nodes = rig
+    nid = DRIVE_NODE_IDS[4]
+    t_before = time.monotonic()
+    nodes.bus.send(can.Message(arbitration_id=0x700 + nid, data=bytes([0x05]), is_extended_id=False))
+    nodes.bus.send(can.Message(arbitration_id=0x080 + nid, data=struct.pack("<HB", 0x8612, 0x81), is_extended_id=False))
+    time.sleep(0.01)
+    hw.serve(time.monotonic() + 0.02)
+    assert hw.frames.emergencies == []  # still queued
+    assert hw.feedback.heartbeat_t[4] == -math.inf
+    fb = hw.read(PAST)
+    assert [(e.node_id, e.code, e.register) for e in fb.emergencies] == [(nid, 0x8612, 0x81)]
+    assert fb.heartbeat_t[4] >= t_before
+    assert fb.nmt_state[4] == 0x05
+    assert hw.frames.syncs == 1  # and the SYNC went out after them
 
 
 def test_a_lost_frame_s_motion_shows_in_the_next_delta(rig: tuple[YoubotCanHardware, Nodes]) -> None:

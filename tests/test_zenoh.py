@@ -168,3 +168,38 @@ def test_json_payloads_name_their_schema(stack: Stack) -> None:
     finally:
         sub.undeclare()
     sys.stdout.flush()
+
+
+def test_telemetry_leaves_when_the_cycle_flushes_and_close_sends_what_is_left() -> None:
+    """One wake-up of the sender per cycle: a cycle's telemetry is put at flush, not put by put."""
+    import zenoh
+
+    from youbot_hil.infra.zenoh_session import ZenohConfig, open_session
+    from youbot_hil.protocol.keys import Keys
+    from youbot_hil.transport.zenoh_io import ZenohOutbound
+
+    session = open_session(ZenohConfig(mode="peer", listen=[], connect=[]))
+    try:
+        keys = Keys(f"flush-{time.monotonic_ns()}")
+        sub = session.declare_subscriber(keys.state, zenoh.handlers.FifoChannel(16))
+        out = ZenohOutbound(session, keys)
+        out.state(b'{"k":1}')
+        out.state(b'{"k":2}')
+        time.sleep(0.2)  # a sender woken at each put would have put both by now
+        assert sub.try_recv() is None
+        got: list[bytes] = []
+
+        def take(n: int) -> bool:
+            while (sample := sub.try_recv()) is not None:
+                got.append(sample.payload.to_bytes())
+            return len(got) >= n
+
+        out.flush()
+        wait_until(lambda: take(2), 5.0, "the flushed telemetry")
+        assert got == [b'{"k":1}', b'{"k":2}']
+        out.state(b'{"k":3}')  # the daemon stops before this cycle's flush: close still sends it
+        out.close()
+        wait_until(lambda: take(3), 5.0, "the telemetry close sends")
+        assert got[2:] == [b'{"k":3}']
+    finally:
+        session.close()

@@ -70,6 +70,7 @@ def run(
             bring_up = tool.status()["counters"]
             procs = {p.name: p for p in topo.procs}
             start = {n: procfs.sample(p.pid) for n, p in procs.items()}
+            wakes0 = {n: procfs.wakeups(p.pid) for n, p in procs.items()}
             rss_series: dict[str, list[tuple[float, float]]] = {n: [] for n in procs}
             floor = Beside(rate, seconds, tmp / "floor.json", fifo)
             t0 = time.monotonic()
@@ -85,6 +86,7 @@ def run(
                             rss_series[n].append((now - t0, s.rss_mb))
             wall = time.monotonic() - t0
             end = {n: procfs.sample(p.pid) for n, p in procs.items()}
+            wakes1 = {n: procfs.wakeups(p.pid) for n, p in procs.items()}
             fl = floor.result()
             status = tool.status()
     finally:
@@ -123,7 +125,10 @@ def run(
             "telemetry_received": received,
             "telemetry_expected": expected,
             "telemetry_drop_pct": 100.0 * (1 - received / expected) if expected else 0.0,
-            "processes": {n: _process_report(start[n], end[n], wall, rss_series[n]) for n in start},
+            "processes": {
+                n: _process_report(start[n], end[n], wall, rss_series[n], wakes0[n], wakes1[n], window["cycles"])
+                for n in start
+            },
             "workdir": str(tmp),
         }
     )
@@ -165,10 +170,18 @@ def attribution(
 
 
 def _process_report(
-    a: procfs.Sample | None, b: procfs.Sample | None, wall: float, rss: list[tuple[float, float]]
+    a: procfs.Sample | None,
+    b: procfs.Sample | None,
+    wall: float,
+    rss: list[tuple[float, float]],
+    wakes_a: int | None,
+    wakes_b: int | None,
+    cycles: int,
 ) -> dict[str, float | None]:
+    woken = wakes_b - wakes_a if wakes_a is not None and wakes_b is not None and cycles > 0 else None
     return {
         "cpu_pct": procfs.cpu_pct(a, b, wall) if a and b else None,
+        "wakeups_per_cycle": woken / cycles if woken is not None else None,  # every thread's, per loop cycle
         "rss_mb_start": a.rss_mb if a else None,
         "rss_mb_end": b.rss_mb if b else None,
         "rss_growth_pct": _growth(rss),

@@ -117,6 +117,9 @@ class MemoryOutbound:
         """Nobody asks offline."""
         return 0
 
+    def flush(self) -> None:
+        """Nothing waits to be sent."""
+
 
 _HISTORY_VECTORS = ("chi", "chi_d", "G", "omega")  #: what the history takes of each state telemetry
 

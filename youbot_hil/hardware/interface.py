@@ -116,7 +116,7 @@ class Hardware(Protocol):
         """Stop a bring-up that runs, and wait for it."""
 
     def serve(self, until: float) -> None:
-        """Between cycles: handle what the robot sends (heartbeats, EMCY, SDO) until ``until``."""
+        """Between cycles: what the bus needs until ``until`` (the bring-up's SDO answers); may return at once."""
 
     def read(self, deadline: float) -> Feedback:
         """Sample the robot and collect this cycle's feedback, until it is complete or ``deadline``."""

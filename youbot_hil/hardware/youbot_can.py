@@ -159,12 +159,20 @@ class YoubotCanHardware:
     # ------------------------------------------------------------------ the cycle
 
     def serve(self, until: float) -> None:
-        """The master's heartbeat when due, then heartbeats, EMCY, SDO and late frames until ``until``."""
+        """The master's heartbeat when due; while a bring-up runs, its SDO answers until ``until``.
+
+        Otherwise nothing waits on the bus between cycles: heartbeats, EMCY and late frames stay
+        queued (a few per period) until the next SYNC takes them, before the supervisor looks at them
+        in the same cycle as when they were handled here. Each frame served here was a wake-up of the
+        loop's thread, to a cold cache, for an answer no one needed before the next cycle. A frame's
+        arrival time (a heartbeat's age) is then when the loop took it: up to a period late.
+        """
         now = time.monotonic()
         if now >= self._hb_next:
             self._hb_next = now + self._hb_period
             self._try(self.frames.heartbeat)
-        self.frames.serve(until)
+        if self._worker is not None and self._worker.is_alive():
+            self.frames.serve(until)
 
     def read(self, deadline: float) -> Feedback:
         """SYNC, this cycle's TPDOs until complete or ``deadline``, all of it in SI units."""

@@ -1,4 +1,4 @@
-"""CPU and memory of a process, from /proc: what the benchmarks report per process."""
+"""CPU, memory and wake-ups of a process, from /proc: what the benchmarks report per process."""
 
 from __future__ import annotations
 
@@ -33,3 +33,27 @@ def sample(pid: int) -> Sample | None:
 def cpu_pct(a: Sample, b: Sample, wall_s: float) -> float:
     """Share of one core used between two samples."""
     return 100.0 * (b.cpu_s - a.cpu_s) / wall_s if wall_s > 0 else 0.0
+
+
+def wakeups(pid: int) -> int | None:
+    """Times the process's threads have gone to sleep and been woken so far (voluntary context switches,
+    summed over the threads alive now); None if it is gone.
+
+    A thread of a 200 Hz process that sleeps finds its caches cold when it wakes, so each wake-up
+    costs more than its code: the count per cycle shows that cost where the CPU figures drift with the host.
+    """
+    total = 0
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return None
+    for tid in tids:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/status") as f:
+                for line in f:
+                    if line.startswith("voluntary_ctxt_switches:"):
+                        total += int(line.split()[1])
+                        break
+        except (OSError, ValueError):
+            continue  # a thread that ended meanwhile
+    return total

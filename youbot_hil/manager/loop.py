@@ -3,9 +3,10 @@
 Every period, on an absolute deadline of its clock: the hardware's feedback (read), inbound
 commands and setpoints (inputs.py, polled this late so that an estop or a setpoint acts in this
 cycle's commands), supervision, the controller (update: tracking.py and the control law), the
-drives' command (write), then telemetry, status queries and the systemd watchdog. Between cycles
-the hardware serves its bus. Whole missed periods are skipped and counted, never caught up in a
-burst. The same loop runs the daemon on real time and the offline runner on simulated time.
+drives' command (write), then telemetry (sent as the cycle ends), status queries and the systemd
+watchdog. Between cycles the hardware serves its bus (what a bring-up needs of it). Whole missed
+periods are skipped and counted, never caught up in a burst. The same loop runs the daemon on real
+time and the offline runner on simulated time.
 """
 
 from __future__ import annotations
@@ -128,7 +129,8 @@ class ControlLoop:
         return 0
 
     def _wait(self, deadline: float) -> None:
-        """Collect garbage if due, let the hardware serve its bus until just before the deadline, sleep to it."""
+        """Collect garbage if due, let the hardware serve its bus (if it must) until just before the
+        deadline, sleep to it."""
         self.collector.in_slack(deadline - self.clock.monotonic())
         if self._bus_ok or self.lifecycle.state is State.CONFIGURING:
             try:
@@ -170,6 +172,7 @@ class ControlLoop:
         self.counters.status_queries += self.out.answer_status(lambda: status_json(self))
         on_time = wake - deadline <= self.s.supervision.watchdog_late_periods * self.period
         self.notifier.watchdog(clock.monotonic(), on_time)
+        self.out.flush()
 
     def _update(self, now: float) -> tuple[DriveCommand, Array]:
         """Supervision and the controller: what the drives do this cycle."""

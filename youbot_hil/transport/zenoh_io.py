@@ -98,7 +98,7 @@ _STATE, _ESTIMATOR, _TIMING, _EVENT = range(4)
 class _Sender:
     """A queue and the thread that empties it: the loop appends, the thread does the Zenoh calls.
 
-    The thread starts with the first item, after the loop has its real-time policy, so it inherits
+    The thread starts with the first wake, after the loop has its real-time policy, so it inherits
     it: a thread of lower priority holding the GIL would otherwise stall the loop whenever the host
     preempts it.
     """
@@ -112,12 +112,18 @@ class _Sender:
         self._thread: threading.Thread | None = None
         self.dropped = 0  #: items not sent: the queue was full
 
-    def push(self, item: Any) -> None:
-        """Queue one item (or count it dropped when OUT_QUEUE are waiting) and wake the thread."""
+    def push(self, item: Any, wake: bool = True) -> None:
+        """Queue one item (or count it dropped when OUT_QUEUE are waiting); wake the thread unless told
+        not to (then :meth:`wake` sends it with what else is queued)."""
         if len(self.queue) >= OUT_QUEUE:
             self.dropped += 1
             return
         self.queue.append(item)
+        if wake:
+            self.wake()
+
+    def wake(self) -> None:
+        """Let the thread send what is queued (it starts with the first call)."""
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
             self._thread.start()
@@ -136,7 +142,9 @@ class _Sender:
     def close(self, timeout: float) -> None:
         """Send what is queued, then end the thread."""
         self._closing = True
-        self._wake.set()
+        if self._thread is None and not self.queue:
+            return
+        self.wake()
         if self._thread is not None:
             self._thread.join(timeout)
 
@@ -200,16 +208,25 @@ class ZenohOutbound:
             query.reply(query.key_expr, data, encoding=self._status_encoding)
 
     def state(self, payload: bytes) -> None:
-        """…/telemetry/state."""
-        self._telemetry.push((_STATE, payload))
+        """…/telemetry/state (sent at the next :meth:`flush`)."""
+        self._telemetry.push((_STATE, payload), wake=False)
 
     def estimator(self, payload: bytes) -> None:
-        """…/telemetry/estimator."""
-        self._telemetry.push((_ESTIMATOR, payload))
+        """…/telemetry/estimator (sent at the next :meth:`flush`)."""
+        self._telemetry.push((_ESTIMATOR, payload), wake=False)
 
     def timing(self, payload: bytes) -> None:
-        """…/telemetry/timing."""
-        self._telemetry.push((_TIMING, payload))
+        """…/telemetry/timing (sent at the next :meth:`flush`)."""
+        self._telemetry.push((_TIMING, payload), wake=False)
+
+    def flush(self) -> None:
+        """The cycle's telemetry is queued: wake its thread once, as the loop goes to sleep.
+
+        Woken at each put, the thread woke up to twice a cycle, each time to wait for the GIL that the
+        loop still held, and the loop paid for the wake-up (a futex) at each put.
+        """
+        if self._telemetry.queue:
+            self._telemetry.wake()
 
     def event(self, payload: bytes) -> None:
         """…/event: a reliable put, which waits for the slowest subscriber."""
