@@ -182,8 +182,11 @@ def test_every_drive_walks_to_operation_enabled_and_follows_its_target_velocity(
         pos = np.array([s[2] for s in samples], dtype=float)
         slope = float(np.polyfit(t - t[0], pos, 1)[0])
         assert slope == pytest.approx(v, rel=0.03), f"node {nid}: position moves at {slope:.0f} ticks/s, not {v}"
-        # ticks = velocity x elapsed, end to end
-        assert pos[-1] - pos[0] == pytest.approx(v * (t[-1] - t[0]), rel=0.05, abs=0.01 * abs(v))
+        # ticks = velocity x elapsed, end to end; each end is the median of ten samples, so that one
+        # frame stamped late by a stall of the bus client (socketcand's TCP) does not move the end
+        ends = [(float(np.median(t[sl])), float(np.median(pos[sl]))) for sl in (slice(0, 10), slice(-10, None))]
+        (t_a, p_a), (t_b, p_b) = ends
+        assert p_b - p_a == pytest.approx(v * (t_b - t_a), rel=0.05, abs=0.01 * abs(v))
         vel = [s[1] for s in tpdo2(rig, nid, mark)]
         assert statistics.median(vel) == pytest.approx(v, rel=0.01), f"node {nid}: velocity actual"
         assert all(sw_state(s[1]) == "OPERATION ENABLED" for s in samples)

@@ -153,8 +153,14 @@ def test_a_flood_of_setpoints_is_rate_limited_and_estop_still_reaches_the_bus(st
     assert len(limited) <= 5
     assert counters["setpoints_accepted"] <= 10 + 50 * (flood_s + 2.0)  # burst + rate, never the flood
     assert counters["estops"] == 1
-    during = [st for st in stack.received["telemetry/state"] if t0 <= st["t"] <= t0 + flood_s]
-    assert len(during) >= 0.5 * flood_s / PERIOD  # the loop kept its rate through the flood
+    # The loop kept its rate through the flood and after it (a window of at least 0.5 s, so that a
+    # flood the zenoh session drains in a few milliseconds still measures the rate, not one sample).
+    window = max(flood_s, 0.5)
+    during = [st for st in stack.received["telemetry/state"] if t0 <= st["t"] <= t0 + window]
+    assert len(during) >= 2
+    span = during[-1]["t"] - during[0]["t"]
+    assert during[-1]["k"] - during[0]["k"] >= 0.5 * span / PERIOD
+    assert span >= 0.5 * window
 
 
 def test_json_payloads_name_their_schema(stack: Stack) -> None:
