@@ -10,7 +10,14 @@ from pathlib import Path
 import pytest
 
 from firmware_sim.evaluation.offline import OfflineSpec, run_offline
+from firmware_sim.evaluation.sim_hardware import SimulatedYoubot
+from firmware_sim.world.plant import Plant
+from tests.offline_loop import offline_circle
 from youbot_hil.control.controller import ControllerParams
+from youbot_hil.control.estimator import Array
+from youbot_hil.evaluation.offline import SimClock
+from youbot_hil.hardware.interface import DriveCommand
+from youbot_hil.manager.loop import ControlLoop
 
 
 @pytest.fixture(scope="module")
@@ -81,3 +88,37 @@ def test_offline_cli_json_and_plot(tmp_path: Path) -> None:
     assert result["steps"] > 8 * 200
     assert fig.stat().st_size > 10_000
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+class _WatchedYoubot(SimulatedYoubot):
+    """The simulated youBot, noting the estimator's covariance as each command reaches the drives."""
+
+    def __init__(self, plant: Plant, clock: SimClock, period: float, noise: float) -> None:
+        super().__init__(plant, clock, period, noise)
+        self.loop: ControlLoop | None = None
+        self.at_write: list[tuple[int, float]] = []  # (cycle, trace P) when the cycle's command was written
+
+    def write(self, command: DriveCommand, omega: Array) -> None:
+        if self.loop is not None:
+            self.at_write.append((self.loop.k, self.loop.controller.estimator.trace_p))
+        super().write(command, omega)
+
+
+def test_the_drives_get_their_command_before_the_estimators_covariance_step() -> None:
+    """The loop settles the STKF's P(k+1) after the write (only the next cycle needs it): at the write
+    P is still P(k) on every cycle the estimator took a sample, by the cycle's end it is P(k+1)."""
+    after: dict[int, float] = {}
+    made: list[_WatchedYoubot] = []
+
+    def hardware(plant: Plant, clock: SimClock, period: float, noise: float) -> _WatchedYoubot:
+        made.append(_WatchedYoubot(plant, clock, period, noise))
+        return made[-1]
+
+    def hook(loop: ControlLoop, t: float | None) -> None:
+        made[0].loop = loop
+        after[loop.k] = loop.controller.estimator.trace_p
+
+    offline_circle(hook, duration=6.0, hardware=hardware)
+    changed = [k for k, p in made[0].at_write if k in after and after[k] != p]
+    # 6 s: the probe (about 2.9 s), then tracking, every cycle a sample the STKF takes
+    assert len(changed) > 300, len(changed)

@@ -5,15 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from firmware_sim.evaluation import offline as sim_offline
-from firmware_sim.evaluation.sim_hardware import SimulatedYoubot
-from firmware_sim.world.kinematics import YoubotKinematics
-from firmware_sim.world.plant import Plant
+from tests.offline_loop import offline_circle
 from tests.pose_noise import pose_noise
 from youbot_hil.control.consistency import FAILING, ConsistencyMonitor, ConsistencyParams, chi2_mean_bounds
-from youbot_hil.control.controller import ControllerParams
 from youbot_hil.control.stkf import STKF, STKFParams
-from youbot_hil.evaluation import offline
 from youbot_hil.manager.loop import ControlLoop
 
 SIGMA_Y = 1e-3  # noise on y = Delta chi / Ts of the linear test systems (m/s)
@@ -103,19 +98,6 @@ def test_unexcited_is_no_verdict() -> None:
     assert m.failing_windows == 0
 
 
-def _offline_run(
-    on_cycle: offline.CycleHook, mode: str = "feedforward", duration: float = 20.0, noise: float = 0.0
-) -> offline.OfflineResult:
-    p = ControllerParams()
-    p = p.model_copy(update={"smc": p.smc.model_copy(update={"mode": mode})})
-    spec = sim_offline.OfflineSpec(controller=p)
-    cfg = sim_offline.daemon_config(p, spec.rate_hz)
-    clock = offline.SimClock()
-    hw = SimulatedYoubot(Plant(spec.plant, YoubotKinematics()), clock, cfg.period, noise)
-    circle = sim_offline.circle_setpoint(spec.circle)
-    return offline.run(cfg.manager(), hw, clock, circle, duration, on_cycle=on_cycle)
-
-
 @pytest.mark.parametrize(("mode", "noise"), [("paper", 0.0), ("feedforward", 0.0), ("feedforward", 5e-4)])
 def test_no_false_alarm_on_the_paper_circle(mode: str, noise: float) -> None:
     """Nothing fails on a good run, also with a pose 25x noisier than the default sensor spec."""
@@ -128,7 +110,7 @@ def test_no_false_alarm_on_the_paper_circle(mode: str, noise: float) -> None:
             verdicts.append(m.verdict)
         last_n[0] = m._n
 
-    res = _offline_run(hook, mode, noise=noise)
+    res = offline_circle(hook, mode, noise=noise)
     assert len(verdicts) >= 15
     failing = [v for v in verdicts if v in FAILING]
     # noiseless: no window fails; at 0.5 mm a slow window's gain is noisy: one may, never three in a row
@@ -148,15 +130,15 @@ def test_wrong_estimate_in_the_loop_reprobes_and_holds() -> None:
             est.J[...] = -est.J
             live = est.update
 
-            def dead(omega: np.ndarray, y: np.ndarray, follows: bool = True) -> None:
+            def dead(omega: np.ndarray, y: np.ndarray, follows: bool = True, settle_later: bool = False) -> None:
                 J = est.J.copy()
-                live(omega, y, follows)
+                live(omega, y, follows, settle_later)
                 est.J[...] = J
 
             est.update = dead  # type: ignore[method-assign]
             spoiled.append(t)
 
-    res = _offline_run(hook, "feedforward", duration=20.0)
+    res = offline_circle(hook, "feedforward", duration=20.0)
     reprobes = [e for e in res.events if e.get("reason") == "reprobe"]
     assert len(reprobes) == 1, [e["message"] for e in res.events]
     assert reprobes[0]["detail"]["verdict"] in FAILING
@@ -175,7 +157,7 @@ def test_a_live_stkf_recovers_from_a_flipped_estimate_without_a_reprobe() -> Non
             loop.controller.estimator.J[...] *= -1.0
             flipped.append(t)
 
-    res = _offline_run(hook, "feedforward", duration=14.0)
+    res = offline_circle(hook, "feedforward", duration=14.0)
     assert not [e for e in res.events if e.get("reason") == "reprobe"]
     e_end = np.linalg.norm(np.array([s["e"] for s in res.states[-200:]]), axis=1)
     assert e_end.max() < 0.001  # tracking again to a millimetre

@@ -57,10 +57,10 @@ class _Run:
         self.follows: list[bool] = []  # and whether it followed the update before (STKF D1, D10)
         update = self.ctrl.estimator.update
 
-        def spy(omega: np.ndarray, y: np.ndarray, follows: bool = True) -> None:
+        def spy(omega: np.ndarray, y: np.ndarray, follows: bool = True, settle_later: bool = False) -> None:
             self.fed.append((self.k, omega.copy()))
             self.follows.append(follows)
-            update(omega, y, follows)
+            update(omega, y, follows, settle_later)
 
         self.ctrl.estimator.update = spy  # type: ignore[method-assign]
         self.step(complete=True, measured=self.applied)  # IDLE -> TRACKING, no estimate: no probe

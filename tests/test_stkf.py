@@ -349,3 +349,35 @@ def test_fast_step_equals_line_by_line_reference() -> None:
     assert worst < 1e-9
     assert np.allclose(fast.estimator.J, ref.Jv.reshape(3, 8), atol=1e-9)
     assert fast.estimator.rejected == 4  # both spikes, in and out, were refused by both
+
+
+def test_a_covariance_step_left_for_later_gives_the_same_filter_bit_for_bit() -> None:
+    """settle_later: J_hat, lambda, R and the NIS at once, P(k+1) at settle() or at the next update,
+    and every figure as from a whole update (with a change, so that lambda > 1 and the gate act)."""
+    J, rng = _linear_system(5)
+    noise = pose_noise(rng, 1e-3)
+    whole, split = STKF(STKFParams()), STKF(STKFParams())
+    deferred = faded = 0
+    lazy = False  # the last sample's covariance step was left to this update
+    for k in range(2000):
+        Jk = J if k < 1200 else 1.5 * J
+        w = rng.normal(size=8) * 0.2
+        y = Jk @ w + noise()
+        whole.update(w, y)
+        faded += whole.lam > 1.0
+        P_before = split.P.copy()
+        split.update(w, y, settle_later=True)
+        for field in ("J", "innovation"):
+            assert np.array_equal(getattr(split, field), getattr(whole, field)), (k, field)
+        assert (split.lam, split.r, split.nis, split.rejected) == (whole.lam, whole.r, whole.nis, whole.rejected)
+        if not lazy and not whole.frozen and not np.array_equal(whole.P, P_before):
+            assert np.array_equal(split.P, P_before), k  # the covariance step is really left to later
+            deferred += 1
+        lazy = k % 3 == 0  # the loop settles after its command; on every third sample the next update does
+        if not lazy:
+            split.settle()
+            assert np.array_equal(split.P, whole.P) and split.trace_p == whole.trace_p, k
+    split.settle()
+    assert np.array_equal(split.P, whole.P)
+    assert deferred > 1000
+    assert faded > 0 and whole.rejected > 0  # lambda > 1 (P scaled) and the gate's refusals went through too

@@ -62,7 +62,7 @@ class Broyden(EstimatorStatus):
         self.r = self.params.var0
         self._gate.reset()
 
-    def update(self, omega: Array, y: Array, follows: bool = True) -> None:
+    def update(self, omega: Array, y: Array, follows: bool = True, settle_later: bool = False) -> None:
         """J += alpha v omega^T / (omega^T omega + mu), v = y - J omega, unless the gate refuses v."""
         p = self.params
         ww = float(omega @ omega)

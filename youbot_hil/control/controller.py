@@ -238,7 +238,7 @@ class TaskSpaceController:
         est = self.estimator
         np.matmul(est.J, omega_measured, out=self._predicted)  # what J_hat(k) predicted, before the update
         rejected = est.rejected
-        est.update(omega_measured, self.y, follows)
+        est.update(omega_measured, self.y, follows, settle_later=True)  # the covariance step: settle()
         self._fed_last = True
         if est.frozen or est.rejected != rejected:
             return False  # a sample the estimator did not use says nothing about it
@@ -248,6 +248,11 @@ class TaskSpaceController:
             and m.sustained
             and m.params.reprobe
         )
+
+    def settle(self) -> None:
+        """What of this cycle's estimator update only the next cycle needs (the STKF's covariance step):
+        the manager calls it once the command is sent; else the next step does it first. Same figures."""
+        self.estimator.settle()
 
     def _reprobe(self) -> None:
         """Drop J_hat and probe again where the tool is (the tracker holds afterwards)."""

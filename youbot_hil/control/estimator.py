@@ -35,12 +35,17 @@ class JacobianEstimator(Protocol):
     def reset(self, J0: Array) -> None:
         """Restart from the initial estimate J0 (3x8)."""
 
-    def update(self, omega: Array, y: Array, follows: bool = True) -> None:
+    def update(self, omega: Array, y: Array, follows: bool = True, settle_later: bool = False) -> None:
         """One estimation step with omega(k) (8,) and y(k) = Delta chi / Ts (3,).
 
         ``follows``: this y starts at the chi where the previous update's ended (no cycle without
-        an update in between), so consecutive innovations share one pose sample.
+        an update in between), so consecutive innovations share one pose sample. ``settle_later``:
+        J_hat and the status fields now, what only the next update needs (a covariance step) at
+        ``settle`` or at the start of the next update, whichever comes first.
         """
+
+    def settle(self) -> None:
+        """Finish the last update if ``settle_later`` left part of it (nothing otherwise)."""
 
 
 class EstimatorStatus:
@@ -55,3 +60,6 @@ class EstimatorStatus:
         self.rejected = 0
         self.nis = math.nan
         self.r = math.nan
+
+    def settle(self) -> None:
+        """Nothing to finish: an update without a covariance is done when it returns."""

@@ -26,6 +26,6 @@ class Frozen(EstimatorStatus):
         """Take J0 and keep it."""
         self.J[...] = J0
 
-    def update(self, omega: Array, y: Array, follows: bool = True) -> None:
+    def update(self, omega: Array, y: Array, follows: bool = True, settle_later: bool = False) -> None:
         """No update: only the innovation v(k) = y - J_hat omega (eq. 7)."""
         np.subtract(y, self.J @ omega, out=self.innovation)

@@ -28,7 +28,7 @@ class Oracle(EstimatorStatus):
         """Ignore J0: the oracle always knows."""
         self.J[...] = self._truth()
 
-    def update(self, omega: Array, y: Array, follows: bool = True) -> None:
+    def update(self, omega: Array, y: Array, follows: bool = True, settle_later: bool = False) -> None:
         """Take the true Jacobian; report how well it explained the last step."""
         np.subtract(y, self.J @ omega, out=self.innovation)
         self.J[...] = self._truth()

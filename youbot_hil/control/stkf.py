@@ -4,6 +4,8 @@ The 24 entries of J (row-major, eq. 4) are the state; H(k) = blockdiag(omega^T, 
 (eq. 5) is never formed: every product with H is done block-wise, which is what makes a step
 cost microseconds. The fading factor lambda_k (eqs. 10-13) inflates the covariance when the
 innovations are larger than the filter expects, so the estimate follows a changing Jacobian.
+The covariance step P(k+1) can be left for ``settle`` (``settle_later``): the loop runs it after
+the drives have their command, since only the next sample needs it.
 
 Deviations from the printed equations, each needed by a real estimator (docs/control.md):
   D1 measurement noise from the sensor, adapted: S = H P H^T + R, R = r I (the paper inverts
@@ -123,6 +125,7 @@ class STKF:
         self._PHt3 = self._PHt.reshape(M_TASK, N_JOINT, M_TASK)
         self._K = np.empty((A_STATE, M_TASK))
         self._Sinv = np.empty((M_TASK, M_TASK))
+        self._M = np.empty((M_TASK, M_TASK))  # M_k = H P H^T, kept for the covariance step (settle)
         self._KD = np.empty((A_STATE, M_TASK))
         self._KDKt = np.empty((A_STATE, A_STATE))
         self._vvT = np.empty((M_TASK, M_TASK))
@@ -140,6 +143,8 @@ class STKF:
         self.innovation = np.zeros(M_TASK)
         self.lam = 1.0
         self.r = self.r_spec  #: R = r I, (m/s)^2 (D1)
+        self._r_taken = self.r
+        self._unsettled = False  #: the last update's covariance step is still to do (settle)
         self.trace_p = 0.0
         self.frozen = True
         self.nis = 0.0  #: v^T S^-1 v of the last sample (D9)
@@ -149,6 +154,7 @@ class STKF:
 
     def reset(self, J0: Array) -> None:
         """Restart from J0 with P(0) = p0 I and empty innovation windows."""
+        self._unsettled = False  # a covariance step still to do belonged to the estimate dropped here
         self.J[...] = J0
         self.P[...] = 0.0
         self._P_diag[...] = self.params.p0
@@ -167,12 +173,16 @@ class STKF:
         self._v_run.reset()
         self._v_prev = None
 
-    def update(self, omega: Array, y: Array, follows: bool = True) -> None:
+    def update(self, omega: Array, y: Array, follows: bool = True, settle_later: bool = False) -> None:
         """One STKF step with omega(k) and y(k) = Delta chi / Ts (eqs. 5-13).
 
         ``follows`` false: this y does not start where the last update's ended (a cycle in between
         gave the estimator nothing), so the innovations' run of D10 and D1's second difference restart.
+        ``settle_later``: J_hat(k+1), lambda, R and the NIS now, the covariance P(k+1) (eqs. 6, 8, 9,
+        D4, D5, D7: only the next update needs it) at ``settle`` or at the start of the next update;
+        the loop sends its command in between. Either way every figure is the same, bit for bit.
         """
+        self.settle()
         p = self.params
         if not follows:
             self._break()
@@ -184,7 +194,7 @@ class STKF:
         r = self.r
         PHt, K = self._PHt, self._K
         np.matmul(self._P3, omega, out=PHt)  # P H^T, block by block (eq. 5)
-        M = omega @ self._PHt3  # M_k = H P H^T (eq. 11)
+        M = np.matmul(omega, self._PHt3, out=self._M)  # M_k = H P H^T (eq. 11)
         Sinv = spd3_inverse(M, self._Sinv, shift=r)  # S^-1 = (H P H^T + R)^-1 (D1, D6)
         v = self.innovation
         np.subtract(y, self.J @ omega, out=v)  # v(k) = Delta chi / Ts - H J_v (eq. 7)
@@ -197,11 +207,6 @@ class STKF:
             self._break()
             return
         np.matmul(PHt, Sinv, out=K)  # K_F = P H^T S^-1 (eq. 6)
-        vvT = self._vvT
-        self._vvT_flat[:] = (a * a, a * b, a * c, b * a, b * b, b * c, c * a, c * b, c * c)  # v v^T, as np.outer
-        C = self._C_window
-        C.push(vvT)  # C(k) = 1/N sum of the last N v v^T (eq. 9)
-        kC = np.multiply(C.sum, p.q_weight / C.n, out=self._C)  # kappa C (D8)
         # D10, in place of eq. 12's V_k: the mean innovation of the last n <= N samples of an
         # unbroken run, against its prediction M_k + R / n^2 (the pose noise telescopes)
         run = self._v_run
@@ -212,10 +217,39 @@ class STKF:
         tr_M = float(M[0, 0] + M[1, 1] + M[2, 2])  # tr M_k (eq. 11)
         spread = p.softening * (tr_M + M_TASK * r / (n * n))
         lam0 = tr_V / spread if spread > 0.0 else 1.0  # eq. 10
-        self.lam = lam = min(lam0, p.lambda_max) if lam0 >= 1.0 else 1.0  # eq. 13, D3
+        self.lam = min(lam0, p.lambda_max) if lam0 >= 1.0 else 1.0  # eq. 13, D3
+        self._r_taken = r  # S's R, which the covariance step uses (D1 below moves self.r on)
+        self._unsettled = True
+        # D1 first: v(k) restated with J_hat(k - 1), the estimate v(k - 1) was taken with
+        vp = self._v_prev
+        if p.r_adapt > 0.0 and vp is not None:
+            x, y1, z = (self._dJ @ omega).tolist()
+            dx, dy, dz = a + x - vp[0], b + y1 - vp[1], c + z - vp[2]
+            sample = min(max((dx * dx + dy * dy + dz * dz) * p.r_margin / 9.0, self._r_lo), self._r_hi)
+            self._n_r += 1
+            d = max(p.r_adapt, 1.0 / (self._n_r + p.r_start)) if sample > r else p.r_adapt
+            self.r = (1.0 - d) * r + d * sample
+        self._v_prev = (a, b, c)
+        np.matmul(K, v, out=self._dJv)
+        self._Jv += self._dJv  # J_v(k+1) = J_v(k) + K_F v (eq. 6)
+        if not settle_later:
+            self.settle()
+
+    def settle(self) -> None:
+        """The last update's covariance step, if it is still to do: P(k+1) from K_F, M_k, v, lambda."""
+        if not self._unsettled:
+            return
+        self._unsettled = False
+        p, lam, r, K = self.params, self.lam, self._r_taken, self._K
+        a, b, c = self.innovation.tolist()
+        vvT = self._vvT
+        self._vvT_flat[:] = (a * a, a * b, a * c, b * a, b * b, b * c, c * a, c * b, c * c)  # v v^T, as np.outer
+        C = self._C_window
+        C.push(vvT)  # C(k) = 1/N sum of the last N v v^T (eq. 9)
+        kC = np.multiply(C.sum, p.q_weight / C.n, out=self._C)  # kappa C (D8)
         # P(k+1) = (I - K H) P lambda + Q_k (eq. 6) = lambda P + K (kappa C - lambda S) K^T,
         # since K H P = K S K^T; one 24x24 product instead of two.
-        D = np.multiply(M, -lam, out=self._D)
+        D = np.multiply(self._M, -lam, out=self._D)
         D += kC
         self._D_diag -= lam * r  # D = kappa C - lambda S
         KD = np.matmul(K, D, out=self._KD)
@@ -231,15 +265,3 @@ class STKF:
             P *= p.p_max_trace / tr
             tr = p.p_max_trace
         self.trace_p = tr
-        # D1 first: v(k) restated with J_hat(k - 1), the estimate v(k - 1) was taken with
-        vp = self._v_prev
-        if p.r_adapt > 0.0 and vp is not None:
-            x, y1, z = (self._dJ @ omega).tolist()
-            dx, dy, dz = a + x - vp[0], b + y1 - vp[1], c + z - vp[2]
-            sample = min(max((dx * dx + dy * dy + dz * dz) * p.r_margin / 9.0, self._r_lo), self._r_hi)
-            self._n_r += 1
-            d = max(p.r_adapt, 1.0 / (self._n_r + p.r_start)) if sample > r else p.r_adapt
-            self.r = (1.0 - d) * r + d * sample
-        self._v_prev = (a, b, c)
-        np.matmul(K, v, out=self._dJv)
-        self._Jv += self._dJv  # J_v(k+1) = J_v(k) + K_F v (eq. 6)

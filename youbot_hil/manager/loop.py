@@ -3,10 +3,11 @@
 Every period, on an absolute deadline of its clock: the hardware's feedback (read), inbound
 commands and setpoints (inputs.py, polled this late so that an estop or a setpoint acts in this
 cycle's commands), supervision, the controller (update: tracking.py and the control law), the
-drives' command (write), then telemetry (sent as the cycle ends), status queries and the systemd
-watchdog. Between cycles the hardware serves its bus (what a bring-up needs of it). Whole missed
-periods are skipped and counted, never caught up in a burst. The same loop runs the daemon on real
-time and the offline runner on simulated time.
+drives' command (write), what of the estimator's update only the next cycle needs (settle), then
+telemetry (sent as the cycle ends), status queries and the systemd watchdog. Between cycles the
+hardware serves its bus (what a bring-up needs of it). Whole missed periods are skipped and
+counted, never caught up in a burst. The same loop runs the daemon on real time and the offline
+runner on simulated time.
 """
 
 from __future__ import annotations
@@ -165,6 +166,7 @@ class ControlLoop:
                 except HardwareError as f:
                     self._bus_fault(f)
             compute_us = (clock.monotonic() - t_feedback) * 1e6  # feedback in -> commands out
+            self.controller.settle()  # the estimator's covariance step, off the path to the drives
         else:
             self._apply(self.inputs.poll(wake, self.lifecycle.state, False), wake)
         self.stats.add(late * 1e6, compute_us, latency_us)
