@@ -5,11 +5,19 @@ first state message that names a setpoint's seq is the cycle that used it; that 
 are the first drive commands on the bus after the cycle woke (a bus observer timestamps every
 frame on the same monotonic clock). Telemetry loss: state messages received against the
 cycle counter's range.
+
+A setpoint waits for the next cycle's poll, so its latency has a part uniform over the period;
+put at random phases, the median of n setpoints would carry a sampling error of period / (2 sqrt n)
+by that alone (0.18 ms for 200 at 200 Hz, the size of the differences it is asked to tell apart).
+So the puts are placed at stratified phases of the daemon's cycle, (i + 1/2) / n of a period in a
+shuffled order, against its deadline grid (the loop sleeps to absolute deadlines; the first state
+message's wake time places the grid): the same distribution, without that error.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import random
 import tempfile
 import time
@@ -24,6 +32,19 @@ from youbot_hil.bench.bus_observer import BusObserver
 from youbot_hil.evaluation.topology import Topology, start_tracking
 from youbot_hil.infra.stats import percentiles
 from youbot_hil.tools.client import ToolClient
+
+
+def stratified_phases(n: int, rng: random.Random) -> list[float]:
+    """(i + 1/2) / n for i < n, shuffled: n phases of a period, one in each n-th of it."""
+    phases = [(i + 0.5) / n for i in range(n)]
+    rng.shuffle(phases)
+    return phases
+
+
+def at_phase(t_grid: float, period: float, not_before: float, phase: float) -> float:
+    """The first time from not_before at ``phase`` (0-1) of a period on the grid t_grid + k period."""
+    k = math.ceil((not_before - t_grid) / period - phase)
+    return t_grid + (k + phase) * period
 
 
 def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Path | None = None) -> dict[str, Any]:
@@ -50,17 +71,24 @@ def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Pat
                     congestion_control=zenoh.CongestionControl.BLOCK,
                 )
                 puts: dict[int, float] = {}
+                msgs: list[dict[str, Any]] = []
                 try:
-                    for i in range(n):
+                    while not msgs:  # the grid of the loop's deadlines, from a wake time
+                        if (first := states.try_recv()) is not None:
+                            msgs.append(json.loads(first.payload.to_bytes()))
+                        else:
+                            time.sleep(period)
+                    t_grid = msgs[0]["t"]
+                    for i, phase in enumerate(stratified_phases(n, random.Random())):
                         seq = 1000 + i
                         x = 0.19 + 0.01 * random.random()
                         doc = {"seq": seq, "target": {"kind": "pose", "position": [x, 0.0, 0.64], "speed": 0.05}}
                         payload = json.dumps(doc)
-                        time.sleep(interval_s * (0.5 + random.random()))  # random phase against the cycle
+                        soon = time.monotonic() + interval_s * (0.5 + random.random())
+                        time.sleep(max(0.0, at_phase(t_grid, period, soon, phase) - time.monotonic()))
                         puts[seq] = time.monotonic()
                         pub.put(payload)
                     time.sleep(0.5)
-                    msgs = []
                     while (s := states.try_recv()) is not None:
                         msgs.append(json.loads(s.payload.to_bytes()))
                 finally:
