@@ -318,7 +318,9 @@ def jobs(
     """Every run, longest first (so that two workers finish together); ``paired``: with the runs of the
     after_change_paired window (None: unless quick)."""
     out = [Job(c, m, s, seed, quick) for s in scenarios for c in controllers for m in modes for seed in range(seeds)]
-    if (not quick) if paired is None else paired:
+    if paired is None:
+        paired = not quick
+    if paired:
         out += [
             Job(c, m, s, seed, quick, handover=True)
             for s in scenarios

@@ -73,9 +73,12 @@ def run(rate: float = 200.0, n: int = 200, interval_s: float = 0.1, workdir: Pat
                 puts: dict[int, float] = {}
                 msgs: list[dict[str, Any]] = []
                 try:
+                    give_up = time.monotonic() + 5.0
                     while not msgs:  # the grid of the loop's deadlines, from a wake time
                         if (first := states.try_recv()) is not None:
                             msgs.append(json.loads(first.payload.to_bytes()))
+                        elif time.monotonic() > give_up:
+                            raise RuntimeError("bench zenoh: no state telemetry from the daemon within 5 s")
                         else:
                             time.sleep(period)
                     t_grid = msgs[0]["t"]

@@ -144,7 +144,6 @@ class STKF:
         self.lam = 1.0
         self.r = self.r_spec  #: R = r I, (m/s)^2 (D1)
         self._r_taken = self.r
-        self._v_taken = (0.0, 0.0, 0.0)
         self._unsettled = False  #: the last update's covariance step is still to do (settle)
         self.trace_p = 0.0
         self.frozen = True
@@ -220,7 +219,6 @@ class STKF:
         lam0 = tr_V / spread if spread > 0.0 else 1.0  # eq. 10
         self.lam = min(lam0, p.lambda_max) if lam0 >= 1.0 else 1.0  # eq. 13, D3
         self._r_taken = r  # S's R, which the covariance step uses (D1 below moves self.r on)
-        self._v_taken = (a, b, c)  # v(k), for the covariance step's v v^T
         self._unsettled = True
         # D1 first: v(k) restated with J_hat(k - 1), the estimate v(k - 1) was taken with
         vp = self._v_prev
@@ -231,7 +229,7 @@ class STKF:
             self._n_r += 1
             d = max(p.r_adapt, 1.0 / (self._n_r + p.r_start)) if sample > r else p.r_adapt
             self.r = (1.0 - d) * r + d * sample
-        self._v_prev = self._v_taken
+        self._v_prev = (a, b, c)  # also the covariance step's v(k): nothing breaks the run before it settles
         np.matmul(K, v, out=self._dJv)
         self._Jv += self._dJv  # J_v(k+1) = J_v(k) + K_F v (eq. 6)
         if not settle_later:
@@ -243,7 +241,9 @@ class STKF:
             return
         self._unsettled = False
         p, lam, r, K = self.params, self.lam, self._r_taken, self._K
-        a, b, c = self._v_taken
+        v = self._v_prev
+        assert v is not None  # the update that left this step set it, and only a later update resets it
+        a, b, c = v
         vvT = self._vvT
         self._vvT_flat[:] = (a * a, a * b, a * c, b * a, b * b, b * c, c * a, c * b, c * c)  # v v^T, as np.outer
         C = self._C_window
